@@ -1,0 +1,1 @@
+from radmesh.run.types import EpochInfo, Snapshot, load_snapshot  # noqa: F401

@@ -1,0 +1,81 @@
+"""Plain data that a run hands to its readers (CLI, session, viewer, evaluation).
+
+A ``Snapshot`` is one remesh event of a run: the new base mesh right after the remesh (index 0 is
+the initial remesh, before any epoch). It is stored as ``snapshots/rmsh{index}-epoch{epoch}.npz``
+with the official drmsh keys (see research/official-radmesh.md §1.4) plus ``radmesh_*`` keys.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class EpochInfo:
+    """What one ``Run.step()`` did.
+
+    ``losses`` holds the per-term losses of the epoch (e.g. ``{"stage1": .., "stage2": ..}`` or
+    ``{"l1": .., "silhouette": ..}``); ``loss`` is their weighted total.
+    """
+
+    epoch: int
+    loss: float
+    losses: dict[str, float]
+    faces: int
+    vertices: int
+    seconds: float
+    remeshed: bool
+    remesh_index: int | None = None
+    nan_grads: int = 0
+    lr: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class Snapshot:
+    """One remesh snapshot.
+
+    Shapes: ``vertices (V,3) float64``, ``faces (F,3) int64``, ``selection (V,) bool``,
+    ``face_origin (F,) int64`` (index into the run's original faces, -1 for remesh-made faces),
+    ``original_xyz (V,3) float64`` (each vertex's point on the original, pre-inflation surface).
+    """
+
+    index: int
+    epoch: int
+    vertices: np.ndarray
+    faces: np.ndarray
+    selection: np.ndarray
+    face_origin: np.ndarray
+    original_xyz: np.ndarray
+    path: Path | None = None
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def name(self) -> str:
+        return f"rmsh{self.index}-epoch{self.epoch}"
+
+
+def load_snapshot(path: str | Path) -> Snapshot:
+    """Read a snapshot ``.npz`` written by a run (or any file with the official drmsh keys)."""
+    from radmesh.errors import RunError
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            V = np.asarray(z["deformed_verts"], dtype=np.float64)
+            F = np.asarray(z["deformed_faces"], dtype=np.int64)
+            sel = np.asarray(z["deformed_vsel"], dtype=bool) if "deformed_vsel" in z else np.ones(len(V), bool)
+            fo = np.asarray(z["new2old_fi"], dtype=np.int64) if "new2old_fi" in z else np.full(len(F), -1)
+            key = "original_geometry_xyz_for_current_triangles"
+            oxyz = np.asarray(z[key], dtype=np.float64) if key in z else V.copy()
+            index = int(z["radmesh_remesh_index"]) if "radmesh_remesh_index" in z else -1
+            epoch = int(z["radmesh_epoch"]) if "radmesh_epoch" in z else 0
+    except (OSError, KeyError, ValueError) as e:
+        raise RunError(f"cannot read snapshot {path}: {e}") from None
+    return Snapshot(index, epoch, V, F, sel, fo, oxyz, path)
