@@ -1,0 +1,465 @@
+"""A viewer session: the edit tree, its geometry on disk, autosave, and starting runs.
+
+Folder layout (everything written atomically)::
+
+    DIR/session.json            the tree (EditNode records), the current node, the input path
+    DIR/original.npz            the input mesh in the user's units (vertices, faces[, corner_uvs])
+    DIR/edits/<id>/base.npz     the edit's base geometry, in the run's normalized frame
+                                (vertices, faces, base_origin = original face per base face or -1)
+    DIR/edits/<id>/selection.npy
+    DIR/edits/<id>/run/         the Run's folder (config.json, log.csv, snapshots/, checkpoint.npz, final.*)
+    DIR/edits/<id>/result.npz   the latest deformed state (written at every snapshot, Stop and Done)
+
+``session.json`` is rewritten at every snapshot (from the worker thread, under a lock), so a crash
+or kill loses at most one remesh interval; a node found "running" on load is "interrupted" and can
+be resumed with :meth:`Session.resume`.
+
+Example:
+    >>> s = Session((V, F), "my_session")                              # doctest: +SKIP
+    >>> e1 = s.new_edit("original", 0, selection=sel, guidance="target", target="t.obj", epochs=30)
+    >>> w = s.start(e1.id); ...; w.stop()                               # doctest: +SKIP
+    >>> Session.open("my_session").nodes.keys()                         # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from radmesh.atomic import atomic_savez, atomic_write_text
+from radmesh.errors import MeshError, RunError, SelectionError
+from radmesh.run.types import Snapshot, load_snapshot
+from radmesh.session.tree import EditNode
+from radmesh.session.worker import RunWorker
+
+SESSION_VERSION = 1
+
+
+@dataclass
+class TimelineEntry:
+    """One scrubbable state of a node: a remesh snapshot, the latest result, or the original."""
+
+    name: str
+    kind: str            # "original" | "snapshot" | "result"
+    epoch: int
+    faces: int
+    path: Path | None
+
+
+@dataclass
+class NodeGeometry:
+    """Geometry of one timeline entry.
+
+    ``vertices (V,3) float64`` in the user's units; ``normalized (V,3)`` in the run's frame (equal
+    to ``vertices`` for the original); ``faces (F,3) int64``; ``selection (V,) bool``;
+    ``uv_origin (F,) int64``: the original face whose corner UVs this face keeps, or -1 (faces
+    touching an edited region); ``normalization``: the run's ``Normalization`` or None.
+    """
+
+    vertices: np.ndarray
+    normalized: np.ndarray
+    faces: np.ndarray
+    selection: np.ndarray
+    uv_origin: np.ndarray
+    normalization: Any
+    epoch: int = 0
+
+
+class Session:
+    """The edit tree of one input mesh, stored in a folder.
+
+    Args:
+        mesh: a ``radmesh.mesh.Mesh`` (its ``corner_uvs`` are kept for export) or ``(V, F)``
+            arrays, in the user's units.
+        directory: the session folder (created; must be empty or absent). None makes a fresh
+            temporary folder (autosave still happens there; :meth:`save` copies it elsewhere).
+    """
+
+    def __init__(self, mesh: Any, directory: str | Path | None = None) -> None:
+        if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
+            V, F = mesh.vertices, mesh.faces
+            uvs = getattr(mesh, "corner_uvs", None)
+            src = getattr(mesh, "source_path", None)
+        else:
+            V, F = mesh
+            uvs, src = None, None
+        V = np.ascontiguousarray(np.asarray(V, dtype=np.float64))
+        F = np.ascontiguousarray(np.asarray(F, dtype=np.int64))
+        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3 or len(V) == 0 or len(F) == 0:
+            raise MeshError(f"a session needs vertices (V,3) and faces (F,3), got {V.shape} and {F.shape}")
+        self.directory = Path(directory) if directory is not None else Path(tempfile.mkdtemp(prefix="radmesh-session-"))
+        if (self.directory / "session.json").exists():
+            raise RunError(f"{self.directory} already holds a session; open it with Session.open "
+                           "(radmesh-viewer --session DIR) or choose another folder")
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.original_vertices, self.original_faces = V, F
+        self.corner_uvs = None if uvs is None else np.asarray(uvs, dtype=np.float64)
+        self.source_path = None if src is None else str(src)
+        self.nodes: dict[str, EditNode] = {"original": EditNode("original", status="original",
+                                                                 guidance="", preset="")}
+        self.current = "original"
+        self._lock = threading.RLock()
+        self._next_id = 1
+        arrays = {"vertices": V, "faces": F}
+        if self.corner_uvs is not None:
+            arrays["corner_uvs"] = self.corner_uvs
+        atomic_savez(self.directory / "original.npz", **arrays)
+        self.save()
+
+    # ---------------------------------------------------------------------------- persistence
+    @classmethod
+    def open(cls, directory: str | Path) -> "Session":
+        """Load a session folder written by :meth:`save` (or by autosave).
+
+        Raises:
+            RunError: the folder is missing, has no ``session.json``, or it is unreadable.
+        """
+        d = Path(directory)
+        try:
+            meta = json.loads((d / "session.json").read_text())
+            with np.load(d / "original.npz", allow_pickle=False) as z:
+                V, F = np.asarray(z["vertices"]), np.asarray(z["faces"])
+                uvs = np.asarray(z["corner_uvs"]) if "corner_uvs" in z else None
+        except (OSError, ValueError, KeyError) as e:
+            raise RunError(f"cannot open session {d}: {e}. A session folder holds session.json and "
+                           "original.npz (written by the viewer's Save)") from None
+        self = cls.__new__(cls)
+        self.directory = d
+        self.original_vertices, self.original_faces, self.corner_uvs = V, F, uvs
+        self.source_path = meta.get("source_path")
+        self.nodes = {}
+        for nd in meta["nodes"]:
+            node = EditNode.from_dict(nd)
+            if node.status in ("running", "paused"):
+                node.status = "interrupted"
+            self.nodes[node.id] = node
+        if "original" not in self.nodes:
+            raise RunError(f"session {d} has no 'original' node; session.json is damaged")
+        self.current = meta.get("current", "original")
+        if self.current not in self.nodes:
+            self.current = "original"
+        self._next_id = int(meta.get("next_id", len(self.nodes)))
+        self._lock = threading.RLock()
+        for node in self.nodes.values():
+            if not node.is_root:
+                self._rescan_snapshots(node)
+        return self
+
+    def to_json(self) -> str:
+        with self._lock:
+            return json.dumps({"version": SESSION_VERSION, "source_path": self.source_path,
+                               "current": self.current, "next_id": self._next_id,
+                               "nodes": [n.to_dict() for n in self.nodes.values()]}, indent=1)
+
+    def save(self, directory: str | Path | None = None) -> Path:
+        """Write ``session.json`` (atomically). With another ``directory``, copy the whole session
+        there first and continue in the new folder. Returns the session folder."""
+        with self._lock:
+            if directory is not None and Path(directory).resolve() != self.directory.resolve():
+                dst = Path(directory)
+                if (dst / "session.json").exists():
+                    raise RunError(f"{dst} already holds a session; pick an empty folder")
+                shutil.copytree(self.directory, dst, dirs_exist_ok=True)
+                self.directory = dst
+            atomic_write_text(self.directory / "session.json", self.to_json())
+            return self.directory
+
+    # ---------------------------------------------------------------------------- the tree
+    @property
+    def root(self) -> EditNode:
+        return self.nodes["original"]
+
+    def children(self, node_id: str) -> list[EditNode]:
+        return [self.nodes[c] for c in self.nodes[node_id].children]
+
+    def node_dir(self, node_id: str) -> Path:
+        return self.directory / "edits" / node_id
+
+    def run_dir(self, node_id: str) -> Path:
+        return self.node_dir(node_id) / "run"
+
+    def _node(self, node_id: str) -> EditNode:
+        try:
+            return self.nodes[node_id]
+        except KeyError:
+            raise RunError(f"no edit {node_id!r} in this session (have {sorted(self.nodes)})") from None
+
+    def timeline(self, node_id: str) -> list[TimelineEntry]:
+        """The scrubbable states of a node, oldest first: its snapshots, then its latest result."""
+        node = self._node(node_id)
+        if node.is_root:
+            return [TimelineEntry("original", "original", 0, len(self.original_faces), None)]
+        out: list[TimelineEntry] = []
+        for name in list(node.snapshots):
+            p = self.run_dir(node_id) / "snapshots" / name
+            epoch = int(name.rsplit("epoch", 1)[-1].split(".")[0]) if "epoch" in name else 0
+            out.append(TimelineEntry(name.removesuffix(".npz"), "snapshot", epoch, -1, p))
+        res = self.node_dir(node_id) / "result.npz"
+        if res.exists():
+            out.append(TimelineEntry("result", "result", node.epoch, -1, res))
+        return out
+
+    def geometry(self, node_id: str, index: int = -1) -> NodeGeometry:
+        """The geometry of timeline entry ``index`` of a node (negative indices count from the end)."""
+        node = self._node(node_id)
+        if node.is_root:
+            V, F = self.original_vertices, self.original_faces
+            return NodeGeometry(V, V, F, np.zeros(len(V), bool), np.arange(len(F), dtype=np.int64), None)
+        tl = self.timeline(node_id)
+        if not tl:
+            raise RunError(f"edit {node_id} has no snapshot yet (status {node.status}); start it first")
+        try:
+            e = tl[index]
+        except IndexError:
+            raise RunError(f"edit {node_id} has {len(tl)} timeline entries; index {index} is out of range") from None
+        from radmesh.mesh import Normalization
+
+        norm = Normalization.from_dict(node.normalization) if node.normalization else None
+        if e.kind == "snapshot":
+            s = load_snapshot(e.path)
+            Vn, F, sel, fo, epoch = s.vertices, s.faces, s.selection, s.face_origin, s.epoch
+        else:
+            with np.load(e.path, allow_pickle=False) as z:
+                Vn, F, sel, fo = (np.asarray(z[k]) for k in ("vertices", "faces", "selection", "face_origin"))
+                epoch = int(z["epoch"])
+        with np.load(self.node_dir(node_id) / "base.npz", allow_pickle=False) as z:
+            base_origin = np.asarray(z["base_origin"], dtype=np.int64)
+        fo = np.asarray(fo, dtype=np.int64)
+        ok = (fo >= 0) & (fo < len(base_origin))
+        uv = np.where(ok, base_origin[np.clip(fo, 0, len(base_origin) - 1)], -1)
+        uv[np.asarray(sel, bool)[F].any(axis=1)] = -1
+        V = norm.inverse(Vn) if norm is not None else np.asarray(Vn, dtype=np.float64)
+        return NodeGeometry(np.asarray(V), np.asarray(Vn, dtype=np.float64), np.asarray(F, dtype=np.int64),
+                            np.asarray(sel, bool), uv, norm, epoch)
+
+    def new_edit(self, parent: str, snapshot: int = -1, *, selection: np.ndarray | None,
+                 prompt: str = "", negative_prompt: str = "", preset: str = "local",
+                 guidance: str = "target", target: str | None = None, epochs: int | None = None,
+                 overrides: Sequence[str] = ()) -> EditNode:
+        """Make a child of ``parent`` whose base is the parent's timeline entry ``snapshot``.
+
+        Args:
+            selection: (V,) bool on that base (None or all True: a global deformation).
+            prompt, negative_prompt: the text (ignored by target guidance).
+            preset: ``"local"`` or ``"global"``; guidance: a kind of ``available_guidance()``.
+            target: the reference mesh path for target guidance.
+            epochs: None keeps the preset's count.
+            overrides: extra dotted ``RunConfig`` overrides (``"optim.lr=0.002"``).
+
+        Returns:
+            The new node (status ``"new"``); start it with :meth:`start`.
+        """
+        with self._lock:
+            p = self._node(parent)
+            g = self.geometry(parent, snapshot)
+            if selection is not None:
+                selection = np.asarray(selection)
+                if selection.shape != (len(g.vertices),):
+                    raise SelectionError(f"the selection has {selection.shape} entries but the base mesh "
+                                         f"({p.label()}, entry {snapshot}) has {len(g.vertices)} vertices")
+                selection = selection.astype(bool)
+                if not selection.any():
+                    raise SelectionError("the selection is empty: select a region (or Select all for a "
+                                         "global deformation)")
+            if guidance == "target" and not target:
+                raise RunError("target guidance needs a target mesh: choose one with the file picker")
+            idx = len(self.timeline(parent)) + snapshot if snapshot < 0 else snapshot
+            nid = f"edit-{self._next_id}"
+            self._next_id += 1
+            node = EditNode(nid, parent=parent, parent_snapshot=int(idx), prompt=prompt,
+                            negative_prompt=negative_prompt, preset=preset, guidance=guidance,
+                            target=None if target is None else str(target),
+                            epochs=None if epochs is None else int(epochs), overrides=list(overrides),
+                            status="new",
+                            normalization=None if g.normalization is None else g.normalization.to_dict())
+            d = self.node_dir(nid)
+            d.mkdir(parents=True, exist_ok=True)
+            atomic_savez(d / "base.npz", vertices=g.normalized, faces=g.faces, base_origin=g.uv_origin)
+            sel = np.ones(len(g.vertices), bool) if selection is None else selection
+            atomic_savez(d / "selection.npz", selection=sel)
+            self.nodes[nid] = node
+            p.children.append(nid)
+            self.current = nid
+            self.save()
+            return node
+
+    def base(self, node_id: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
+        """``(V, F, selection, normalization)`` an edit starts from (V in the normalized frame when
+        normalization is not None, else in the user's units)."""
+        node = self._node(node_id)
+        if node.is_root:
+            raise RunError("the original is not an edit; make one with new_edit")
+        d = self.node_dir(node_id)
+        with np.load(d / "base.npz", allow_pickle=False) as z:
+            V, F = np.asarray(z["vertices"]), np.asarray(z["faces"])
+        with np.load(d / "selection.npz", allow_pickle=False) as z:
+            sel = np.asarray(z["selection"], bool)
+        from radmesh.mesh import Normalization
+
+        norm = Normalization.from_dict(node.normalization) if node.parent != "original" and node.normalization else None
+        return V, F, sel, norm
+
+    # ---------------------------------------------------------------------------- runs
+    def build_config(self, node_id: str) -> Any:
+        """The ``RunConfig`` of an edit: its preset, guidance fields, epochs and overrides."""
+        from radmesh.config import RunConfig
+
+        n = self._node(node_id)
+        ov = [f"guidance.kind={n.guidance}"]
+        if n.prompt:
+            ov.append(f"guidance.prompt={n.prompt}")
+        if n.negative_prompt:
+            ov.append(f"guidance.negative_prompt={n.negative_prompt}")
+        if n.target:
+            ov.append(f"guidance.target={n.target}")
+        if n.epochs is not None:
+            ov.append(f"epochs={n.epochs}")
+        return RunConfig.preset(n.preset).with_overrides(ov + list(n.overrides))
+
+    def start(self, node_id: str, *, guidance_factory: Callable[[Any], Any] | None = None,
+              torch_threads: int | None = None, queue_size: int = 4) -> RunWorker:
+        """Start (in a worker thread) the run of a ``"new"`` edit. Returns the started worker.
+
+        ``guidance_factory(config) -> Guidance`` overrides how the guidance is built (default:
+        ``radmesh.guidance.make_guidance`` from the node's fields)."""
+        node = self._node(node_id)
+        if node.is_root:
+            raise RunError("the original cannot be run; make an edit with new_edit first")
+        if node.status not in ("new", "failed"):
+            raise RunError(f"edit {node_id} is {node.status}; resume it or make a new edit")
+        config = self.build_config(node_id)
+        V, F, sel, norm = self.base(node_id)
+        run_dir = self.run_dir(node_id)
+        if run_dir.exists():
+            shutil.rmtree(run_dir)
+        mesh: Any = (V, F)
+        if norm is None and node.parent == "original" and self.source_path is not None:
+            mesh = _SourceMesh(V, F, self.source_path)
+
+        def make_run() -> Any:
+            from radmesh.run import Run
+
+            guidance = (guidance_factory or _default_guidance)(config)
+            return Run(mesh, None if sel.all() else sel, config, guidance, out_dir=run_dir,
+                       normalization=norm)
+
+        return self._launch(node, make_run, torch_threads, queue_size, config.epochs)
+
+    def resume(self, node_id: str, *, guidance: Any = None, torch_threads: int | None = None,
+               queue_size: int = 4) -> RunWorker:
+        """Continue a stopped or interrupted edit from its checkpoint (or last snapshot)."""
+        node = self._node(node_id)
+        if node.status not in ("stopped", "interrupted", "paused"):
+            raise RunError(f"edit {node_id} is {node.status}; only stopped or interrupted edits resume")
+
+        def make_run() -> Any:
+            from radmesh.run import Run
+
+            return Run.resume(self.run_dir(node_id), guidance=guidance)
+
+        return self._launch(node, make_run, torch_threads, queue_size, node.total_epochs)
+
+    def _launch(self, node: EditNode, make_run: Callable[[], Any], torch_threads: int | None,
+                queue_size: int, total: int) -> RunWorker:
+        with self._lock:
+            node.status = "running"
+            node.error = None
+            node.total_epochs = int(total)
+            self.current = node.id
+            self.save()
+        w = RunWorker(make_run, queue_size=queue_size, torch_threads=torch_threads,
+                      on_started=lambda run: self._autosave(node.id, run, None),
+                      on_snapshot=lambda run, s: self._autosave(node.id, run, s),
+                      on_finished=lambda run, kind: self._finished(node.id, run, kind))
+        return w.start()
+
+    # worker-thread hooks -----------------------------------------------------------------------
+    def _autosave(self, node_id: str, run: Any, snapshot: Snapshot | None) -> None:
+        with self._lock:
+            node = self.nodes[node_id]
+            node.normalization = run.normalization.to_dict()
+            node.snapshots = [Path(s.path).name if s.path is not None else f"{s.name}.npz"
+                              for s in run.snapshots]
+            node.epoch = int(run.epoch)
+            node.total_epochs = int(run.total_epochs)
+            self._write_result(node_id, run)
+            self.save()
+
+    def _finished(self, node_id: str, run: Any, kind: str) -> None:
+        with self._lock:
+            node = self.nodes[node_id]
+            node.status = {"done": "done", "stopped": "stopped"}.get(kind, "failed")
+            node.epoch = int(run.epoch)
+            node.seconds = float(getattr(run, "seconds", 0.0))
+            node.snapshots = [Path(s.path).name if s.path is not None else f"{s.name}.npz"
+                              for s in run.snapshots]
+            if kind != "error":
+                self._write_result(node_id, run)
+            self.save()
+
+    def _write_result(self, node_id: str, run: Any) -> None:
+        atomic_savez(self.node_dir(node_id) / "result.npz", vertices=np.asarray(run.vertices, np.float64),
+                     faces=np.asarray(run.faces, np.int64), selection=np.asarray(run.selection, bool),
+                     face_origin=np.asarray(getattr(run, "face_origin", np.full(len(run.faces), -1)), np.int64),
+                     epoch=np.int64(run.epoch))
+
+    def mark_error(self, node_id: str, message: str) -> None:
+        """Record a failed run (called by the GUI on an ``"error"`` update)."""
+        with self._lock:
+            node = self._node(node_id)
+            node.status = "failed"
+            node.error = message
+            self.save()
+
+    def _rescan_snapshots(self, node: EditNode) -> None:
+        """After a crash the snapshot folder may be ahead of session.json: trust the folder."""
+        sd = self.run_dir(node.id) / "snapshots"
+        if sd.is_dir():
+            names = sorted((p.name for p in sd.glob("rmsh*-epoch*.npz")),
+                           key=lambda n: int(n[4:].split("-")[0]))
+            if names:
+                node.snapshots = names
+
+    # ---------------------------------------------------------------------------- export
+    def export(self, node_id: str, path: str | Path, index: int = -1) -> Path:
+        """Write timeline entry ``index`` of a node as OBJ/PLY (by suffix) in the user's units.
+
+        The selection is written as a vertex attribute; corner UVs of the input are kept on the
+        faces outside every edited region (``NodeGeometry.uv_origin``)."""
+        from radmesh.mesh import save_mesh
+
+        g = self.geometry(node_id, index)
+        path = Path(path)
+        kwargs: dict[str, Any] = {"vertex_attributes": {"selection": g.selection.astype(np.float64)}}
+        if self.corner_uvs is not None:
+            uv = np.zeros((len(g.faces), 3, 2))
+            keep = g.uv_origin >= 0
+            uv[keep] = self.corner_uvs[g.uv_origin[keep]]
+            kwargs["corner_uvs"] = uv
+        save_mesh(path, g.vertices, g.faces, **kwargs)
+        return path
+
+
+@dataclass
+class _SourceMesh:
+    """(V, F) plus the input path, so the run's summary names the user's file."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    source_path: str
+
+
+def _default_guidance(config: Any) -> Any:
+    from radmesh.guidance import make_guidance
+
+    g = config.guidance
+    if g.kind == "target":
+        return make_guidance("target", target=g.target)
+    return make_guidance(g.kind, prompt=g.prompt, negative_prompt=g.negative_prompt)

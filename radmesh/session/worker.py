@@ -1,0 +1,244 @@
+"""The optimizer worker: one ``Run`` stepped in a background thread, talking to the GUI through a
+bounded queue.
+
+Polyscope never releases the GIL, so the GUI must pace itself with ``time.sleep``; this thread
+never touches polyscope. Every epoch it puts an :class:`Update` on the queue (blocking when the
+queue is full, which gives backpressure); the GUI drains it with :meth:`RunWorker.poll`.
+
+Example:
+    >>> w = RunWorker(lambda: make_my_run())          # doctest: +SKIP
+    >>> w.start(); w.pause(); w.resume(); w.stop()    # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from radmesh.run.types import EpochInfo, Snapshot
+
+
+@dataclass
+class Update:
+    """One message from the worker.
+
+    ``kind`` is one of ``"started"`` (the run was built; snapshot 0 exists), ``"epoch"``,
+    ``"stopped"`` (Stop was honoured and a checkpoint saved), ``"done"`` (all epochs ran and the run
+    was finished) or ``"error"`` (``message`` holds the error).
+
+    Shapes: ``vertices (V,3) float64`` (the run's normalized frame), ``faces (F,3) int64`` or None
+    when the connectivity did not change since the previous update, ``selection (V,) bool`` or
+    None likewise, ``renders (n,H,W,3) uint8`` or None.
+    """
+
+    kind: str
+    epoch: int = 0
+    total_epochs: int = 0
+    info: EpochInfo | None = None
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+    selection: np.ndarray | None = None
+    renders: np.ndarray | None = None
+    snapshot: Snapshot | None = None
+    elapsed: float = 0.0
+    message: str = ""
+    summary: dict | None = None
+
+
+@dataclass
+class RunWorker:
+    """Steps a run in a daemon thread.
+
+    Args:
+        make_run: builds the run (called in the worker thread, so slow preprocessing and model
+            loading never freeze the GUI). Must return an object with the ``Run`` interface.
+        queue_size: bound of the update queue.
+        torch_threads: if set, ``torch.set_num_threads`` is called with it in the worker before
+            building the run (1 is best on small machines: it leaves a core for rendering).
+        on_started / on_snapshot / on_finished: hooks called **in the worker thread** (used by the
+            session for autosave) with ``(run)``, ``(run, snapshot)`` and ``(run, kind)``.
+        finish_on_done: call ``run.finish()`` when the last epoch is done.
+    """
+
+    make_run: Callable[[], Any]
+    queue_size: int = 4
+    torch_threads: int | None = None
+    on_started: Callable[[Any], None] | None = None
+    on_snapshot: Callable[[Any, Snapshot], None] | None = None
+    on_finished: Callable[[Any, str], None] | None = None
+    finish_on_done: bool = True
+    updates: queue.Queue = field(init=False)
+    run: Any = field(init=False, default=None)
+    error: str | None = field(init=False, default=None)
+    state: str = field(init=False, default="idle")   # idle|starting|running|paused|stopped|done|error
+
+    def __post_init__(self) -> None:
+        if self.queue_size < 1:
+            raise ValueError("queue_size must be >= 1")
+        self.updates = queue.Queue(maxsize=self.queue_size)
+        self._go = threading.Event()
+        self._go.set()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._t0 = 0.0
+        self._paused_time = 0.0
+        self._pause_start: float | None = None
+        self.epochs_stepped = 0
+
+    # ---- control (any thread) -------------------------------------------------------------
+    def start(self) -> "RunWorker":
+        """Start the thread (once)."""
+        if self._thread is not None:
+            raise RuntimeError("this worker was already started; make a new one")
+        self.state = "starting"
+        self._t0 = time.perf_counter()
+        self._thread = threading.Thread(target=self._main, name="radmesh-run", daemon=True)
+        self._thread.start()
+        return self
+
+    def pause(self) -> None:
+        """Stop stepping after the current epoch (the thread stays alive)."""
+        if self.alive and self._go.is_set():
+            self._go.clear()
+            self._pause_start = time.perf_counter()
+            if self.state == "running":
+                self.state = "paused"
+
+    def resume(self) -> None:
+        if not self._go.is_set():
+            if self._pause_start is not None:
+                self._paused_time += time.perf_counter() - self._pause_start
+                self._pause_start = None
+            self._go.set()
+            if self.state == "paused":
+                self.state = "running"
+
+    def stop(self, wait: bool = True, timeout: float | None = 120.0) -> None:
+        """Ask the run to stop after the current epoch, save a checkpoint and end the thread.
+
+        With ``wait`` this joins the thread. A full queue cannot deadlock the stop: once stopping,
+        the worker drops live frames it cannot enqueue (read what is left with :meth:`poll`)."""
+        self._stop.set()
+        self._go.set()
+        if wait and self._thread is not None:
+            end = None if timeout is None else time.perf_counter() + timeout
+            while self._thread.is_alive():
+                self._thread.join(0.05)
+                if end is not None and time.perf_counter() > end:
+                    break
+
+    @property
+    def paused(self) -> bool:
+        return not self._go.is_set()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def elapsed(self) -> float:
+        """Seconds since start, not counting pauses."""
+        if self._thread is None:
+            return 0.0
+        paused = self._paused_time + (time.perf_counter() - self._pause_start
+                                      if self._pause_start is not None else 0.0)
+        return time.perf_counter() - self._t0 - paused
+
+    def poll(self, max_items: int | None = None) -> list[Update]:
+        """Non-blocking: every update waiting in the queue (at most ``max_items``), oldest first."""
+        out: list[Update] = []
+        while max_items is None or len(out) < max_items:
+            try:
+                out.append(self.updates.get_nowait())
+            except queue.Empty:
+                break
+        return out
+
+    def join(self, timeout: float | None = None) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    # ---- the thread ---------------------------------------------------------------------------
+    def _put(self, u: Update) -> None:
+        while True:
+            try:
+                self.updates.put(u, timeout=0.05)
+                return
+            except queue.Full:
+                if self._stop.is_set() and u.kind == "epoch":
+                    return      # the GUI is gone or stopping: drop live frames, never block Stop
+                if self._stop.is_set():
+                    # make room for the final message: drop the oldest live frame
+                    try:
+                        self.updates.get_nowait()
+                    except queue.Empty:
+                        pass
+
+    def _main(self) -> None:
+        try:
+            if self.torch_threads is not None:
+                import torch
+                torch.set_num_threads(int(self.torch_threads))
+            run = self.make_run()
+            self.run = run
+            if self.on_started is not None:
+                self.on_started(run)
+            snaps = list(run.snapshots)
+            self.state = "paused" if self.paused else "running"
+            self._put(Update("started", run.epoch, run.total_epochs, None,
+                             np.array(run.vertices, dtype=np.float64), np.array(run.faces),
+                             np.array(run.selection), None, snaps[-1] if snaps else None,
+                             self.elapsed))
+            n_snap = len(snaps)
+            n_faces = int(np.asarray(run.faces).shape[0])
+            while not run.done:
+                while not self._go.wait(0.05):
+                    if self._stop.is_set():
+                        break
+                if self._stop.is_set():
+                    break
+                info = run.step()
+                self.epochs_stepped += 1
+                snaps = run.snapshots
+                new_snap = snaps[-1] if len(snaps) > n_snap else None
+                n_snap = len(snaps)
+                F = np.asarray(run.faces)
+                changed = info.remeshed or F.shape[0] != n_faces or new_snap is not None
+                n_faces = F.shape[0]
+                if new_snap is not None and self.on_snapshot is not None:
+                    self.on_snapshot(run, new_snap)
+                renders = run.latest_renders
+                self._put(Update("epoch", run.epoch, run.total_epochs, info,
+                                 np.array(run.vertices, dtype=np.float64),
+                                 np.array(F) if changed else None,
+                                 np.array(run.selection) if changed else None,
+                                 None if renders is None else np.array(renders), new_snap,
+                                 self.elapsed))
+            if run.done and not self._stop.is_set():
+                summary = run.finish() if self.finish_on_done else None
+                self.state = "done"
+                if self.on_finished is not None:
+                    self.on_finished(run, "done")
+                self._put(Update("done", run.epoch, run.total_epochs, elapsed=self.elapsed,
+                                 summary=summary))
+            else:
+                run.save()
+                self.state = "stopped"
+                if self.on_finished is not None:
+                    self.on_finished(run, "stopped")
+                self._put(Update("stopped", run.epoch, run.total_epochs, elapsed=self.elapsed))
+        except Exception as e:  # reported to the GUI, never a silent dead thread
+            self.error = f"{type(e).__name__}: {e}"
+            self.state = "error"
+            if self.on_finished is not None and self.run is not None:
+                try:
+                    self.on_finished(self.run, "error")
+                except Exception:  # the original error is the one to report
+                    pass
+            self._put(Update("error", message=self.error + "\n" + traceback.format_exc(limit=6)))
