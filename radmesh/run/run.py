@@ -300,6 +300,8 @@ class Run:
         t = time.perf_counter()
         x = self.deformer(self.q.clone())  # the clone keeps the leaf out of the graph's saved tensors
         tm["deform"] = time.perf_counter() - t
+        if not torch.isfinite(x).all():
+            self._nan_stop(epoch)
         t = time.perf_counter()
         cams, lights = self._cameras(x)
         images, alpha = render_views(x, self._faces_t, cams, lights, resolution=rc.resolution,
@@ -333,9 +335,7 @@ class Run:
         with torch.no_grad():
             x_new = self.deformer(self.q.detach()).detach()
         if not torch.isfinite(x_new).all() or not torch.isfinite(self.q).all():
-            last = self.snapshots[-1].path if self.snapshots else None
-            raise RunError(f"epoch {epoch}: the geometry became NaN/infinite; the run stopped. The last good "
-                           f"snapshot is {last}. Try a lower learning rate (--set optim.lr=...).")
+            self._nan_stop(epoch)
         self._current = x_new.cpu().numpy().astype(np.float64)
         self.epoch = epoch
 
@@ -356,6 +356,12 @@ class Run:
         if remeshed:
             self._take_snapshot(index=rindex, epoch=epoch)
         return info
+
+    def _nan_stop(self, epoch: int) -> None:
+        last = self.snapshots[-1].path if self.snapshots else None
+        raise RunError(f"epoch {epoch}: the geometry became NaN/infinite, so the run stopped. The last good "
+                       f"snapshot is {last}; resume from it with a lower learning rate "
+                       "(e.g. --set optim.lr=0.001).")
 
     def _remesh_now(self) -> int:
         """Bake the current deformation into a new base mesh (remesh inside the selection)."""

@@ -1,0 +1,172 @@
+"""The ``radmesh`` command line: ``run``, ``resume``, ``eval`` and ``models``.
+
+Examples::
+
+    radmesh run assets/spot.obj --prompt "a cow with two pegasus wings" --select back.npy \\
+        --preset local --guidance csd --out runs/wings
+    radmesh run sphere.obj --guidance target --target bumpy.obj --preset global --epochs 300 --out runs/t
+    radmesh resume runs/wings
+    radmesh eval runs/wings --json
+    radmesh models list
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from radmesh.errors import RadmeshError
+
+
+def _run_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="optimize a mesh toward a prompt or a target (one edit)",
+                       description="Grow or deform MESH inside a selected region, remeshing as it goes.")
+    p.add_argument("mesh", help="input mesh (OBJ, PLY, OFF or STL)")
+    p.add_argument("--prompt", default=None, help="text prompt (csd / sds guidance)")
+    p.add_argument("--negative", default=None, help="negative prompt")
+    p.add_argument("--select", "--selection", dest="select", default=None,
+                   help="vertex selection: .npy bool mask or int indices, or a text file of vertex indices; "
+                        "omit for a global deformation")
+    p.add_argument("--preset", choices=["local", "global"], default=None,
+                   help="the paper's hyperparameters (default: local with a selection, global without)")
+    p.add_argument("--guidance", choices=["csd", "sds", "target"], default=None, help="guidance backend")
+    p.add_argument("--target", default=None, help="reference mesh for --guidance target")
+    p.add_argument("--epochs", type=int, default=None, help="number of epochs")
+    p.add_argument("--seed", type=int, default=None, help="random seed")
+    p.add_argument("--device", default=None, help="auto | cpu | cuda")
+    p.add_argument("--config", default=None, help="a TOML/JSON config file (applied over the preset)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                   help="dotted override, e.g. --set deform.lam=6 (repeatable)")
+    p.add_argument("--out", required=True, help="run folder to write")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _build_config(a: argparse.Namespace, has_selection: bool):
+    from radmesh.config import RunConfig
+
+    preset = a.preset or ("local" if has_selection else "global")
+    cfg = RunConfig.from_file(a.config, preset=preset) if a.config else RunConfig.preset(preset)
+    ov = list(a.overrides)
+    if a.prompt is not None:
+        ov.append(f"guidance.prompt={a.prompt}")
+    if a.negative is not None:
+        ov.append(f"guidance.negative_prompt={a.negative}")
+    if a.guidance is not None:
+        ov.append(f"guidance.kind={a.guidance}")
+    if a.target is not None:
+        ov.append(f"guidance.target={os.path.abspath(a.target)}")
+    if a.epochs is not None:
+        ov.append(f"epochs={a.epochs}")
+    if a.seed is not None:
+        ov.append(f"seed={a.seed}")
+    if a.device is not None:
+        ov.append(f"device={a.device}")
+    cfg = cfg.with_overrides(ov) if ov else cfg
+    cfg.validate()
+    if cfg.guidance.kind == "target" and not cfg.guidance.target:
+        from radmesh.errors import ConfigError
+
+        raise ConfigError("guidance.kind = target needs a reference mesh: pass --target MESH")
+    if cfg.guidance.kind in ("csd", "sds") and not cfg.guidance.prompt:
+        from radmesh.errors import ConfigError
+
+        raise ConfigError(f"guidance {cfg.guidance.kind!r} needs a prompt: pass --prompt TEXT")
+    return cfg
+
+
+def _drive(run, quiet: bool) -> int:
+    """Step a run to the end with a progress bar; Ctrl-C writes a checkpoint and exits 130."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=run.total_epochs, initial=run.epoch, disable=quiet, unit="epoch", dynamic_ncols=True)
+    try:
+        while not run.done:
+            info = run.step()
+            bar.update(1)
+            bar.set_postfix(loss=f"{info.loss:.4g}", faces=info.faces, remeshes=run.remesh_count)
+    except KeyboardInterrupt:
+        bar.close()
+        path = run.save()
+        print(f"\ninterrupted at epoch {run.epoch}: checkpoint written to {path}. "
+              f"Continue with: radmesh resume {run.out_dir}", file=sys.stderr)
+        return 130
+    bar.close()
+    summary = run.finish()
+    print(f"done: {summary['epochs']} epochs, {summary['faces']} faces, FQ mean {summary['fq_mean']:.3f} "
+          f"(min {summary['fq_min']:.3f}); outputs in {run.out_dir}")
+    return 0
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    from radmesh.guidance import make_guidance
+    from radmesh.mesh import load_mesh
+    from radmesh.run import Run
+    from radmesh.selection import load_selection
+
+    mesh = load_mesh(a.mesh)
+    sel = load_selection(a.select, len(mesh.vertices)) if a.select else None
+    cfg = _build_config(a, sel is not None and not sel.all())
+    guidance = make_guidance(cfg.guidance.kind, **cfg.guidance_options())
+    out = Path(a.out)
+    if (out / "snapshots").is_dir() and any((out / "snapshots").iterdir()):
+        print(f"error: {out} already holds a run; continue it with `radmesh resume {out}` or choose "
+              "another --out", file=sys.stderr)
+        return 2
+    if not a.quiet:
+        print(f"preprocessing {a.mesh} ({len(mesh.faces)} faces): normalize, inflate, initial remesh ...",
+              file=sys.stderr)
+    run = Run(mesh, sel, cfg, guidance, out_dir=out)
+    return _drive(run, a.quiet)
+
+
+def cmd_resume(a: argparse.Namespace) -> int:
+    from radmesh.run import Run
+
+    run = Run.resume(a.dir)
+    if run.done:
+        run.finish()
+        print(f"{a.dir} is already finished ({run.epoch} epochs); outputs refreshed")
+        return 0
+    print(f"resuming {a.dir} at epoch {run.epoch}/{run.total_epochs} (from {run.resumed_from.name})",
+          file=sys.stderr)
+    return _drive(run, a.quiet)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # eval and models own their argument parsing.
+    if argv and argv[0] == "eval":
+        from radmesh.evaluate.cli import eval_main
+
+        return _guard(lambda: eval_main(argv[1:]))
+    if argv and argv[0] == "models":
+        from radmesh.guidance.models import models_main
+
+        return _guard(lambda: models_main(argv[1:]))
+    ap = argparse.ArgumentParser(prog="radmesh", description="Remesh-aware, text-guided mesh deformation.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    _run_parser(sub)
+    r = sub.add_parser("resume", help="continue a killed or interrupted run from its last snapshot")
+    r.add_argument("dir", help="the run folder")
+    r.add_argument("--quiet", action="store_true")
+    sub.add_parser("eval", help="metrics and reports for run folders or meshes (radmesh eval -h)")
+    sub.add_parser("models", help="list or download guidance model weights (radmesh models -h)")
+    a = ap.parse_args(argv)
+    return _guard(lambda: cmd_run(a) if a.cmd == "run" else cmd_resume(a))
+
+
+def _guard(fn) -> int:
+    try:
+        return int(fn() or 0)
+    except RadmeshError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

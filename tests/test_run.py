@@ -1,0 +1,223 @@
+"""The run loop on CPU with the offline target guidance: growth, locality, quality, schedule, resume."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial import cKDTree
+
+from radmesh.config import RunConfig
+from radmesh.errors import RunError, SelectionError
+from radmesh.guidance import make_guidance
+from radmesh.mesh import face_quality
+from radmesh.run import Run, load_snapshot
+
+
+def _sphere(sub: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    s = trimesh.creation.icosphere(subdivisions=sub, radius=1.0)
+    return np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
+
+
+def _bumped(V: np.ndarray, height: float = 0.45, width: float = 0.45) -> np.ndarray:
+    d = np.linalg.norm(V - np.array([0.0, 1.0, 0.0]), axis=1)
+    return V * (1.0 + height * np.exp(-(d / width) ** 2))[:, None]
+
+
+def _chamfer(A: np.ndarray, FA: np.ndarray, B: np.ndarray, FB: np.ndarray, n: int = 6000) -> float:
+    rng = np.random.default_rng(0)
+    pa = trimesh.sample.sample_surface(trimesh.Trimesh(A, FA, process=False), n, seed=rng)[0]
+    pb = trimesh.sample.sample_surface(trimesh.Trimesh(B, FB, process=False), n, seed=rng)[0]
+    return float(cKDTree(pb).query(pa)[0].mean() + cKDTree(pa).query(pb)[0].mean())
+
+
+def _config(epochs: int, every: int, **over: object) -> RunConfig:
+    ov = [f"epochs={epochs}", f"remesh.every={every}", "render.resolution=64", "render.views=4",
+          "optim.lr=0.01", "seed=3", "device=cpu", "remesh.init_iterations=3"]
+    ov += [f"{k}={v}" for k, v in over.items()]
+    return RunConfig.preset("local").with_overrides(ov)
+
+
+@pytest.fixture(scope="module")
+def cap_problem(tmp_path_factory):
+    V, F = _sphere(3)
+    T = _bumped(V)
+    d = tmp_path_factory.mktemp("target")
+    target = d / "target.obj"
+    # The run normalizes the sphere by its AABB (extent 2): a unit sphere is already normalized,
+    # so the target, given in the same units, is mapped with the same transform.
+    trimesh.Trimesh(T, F, process=False).export(target)
+    sel = V[:, 1] > 0.55
+    return V, F, T, sel, target
+
+
+@pytest.fixture(scope="module")
+def grown(cap_problem, tmp_path_factory):
+    V, F, T, sel, target = cap_problem
+    cfg = _config(60, 20, **{"guidance.kind": "target", "guidance.target": str(target)})
+    g = make_guidance("target", **cfg.guidance_options())
+    out = tmp_path_factory.mktemp("run")
+    run = Run((V, F), sel, cfg, g, out_dir=out)
+    infos = [run.step() for _ in range(60)]
+    summary = run.finish()
+    return run, infos, summary, out
+
+
+@pytest.mark.slow
+def test_local_run_grows_toward_target(grown, cap_problem):
+    V, F, T, sel, _ = cap_problem
+    run, infos, summary, out = grown
+    before = _chamfer(V, F, T, F)
+    after = _chamfer(run.vertices, run.faces, T, F)
+    assert after <= 0.5 * before, (before, after)
+    # Losses trend down.
+    first = np.mean([i.loss for i in infos[:5]])
+    last = np.mean([i.loss for i in infos[-5:]])
+    assert last < 0.7 * first
+
+
+@pytest.mark.slow
+def test_unselected_region_bit_identical(grown):
+    run, _, _, _ = grown
+    s0 = run.snapshots[0]
+    ref = s0.vertices[~s0.selection]
+    for s in run.snapshots[1:]:
+        np.testing.assert_array_equal(s.vertices[~s.selection], ref)
+    np.testing.assert_array_equal(run.vertices[~run.selection], ref)
+    # and they are the input vertices themselves (normalization of a unit sphere is exact up to fp)
+    assert (~run.selection).sum() == (~run.original_selection).sum()
+
+
+@pytest.mark.slow
+def test_quality_and_schedule(grown):
+    run, infos, summary, out = grown
+    for s in run.snapshots:
+        assert face_quality(s.vertices, s.faces).mean() >= 0.9, s.name
+    assert [s.epoch for s in run.snapshots] == [0, 20, 40, 60]
+    assert [i.epoch for i in infos if i.remeshed] == [20, 40, 60]
+    assert [s.index for s in run.snapshots] == [0, 1, 2, 3]
+    files = sorted(p.name for p in (out / "snapshots").iterdir())
+    assert files == ["rmsh0-epoch0.npz", "rmsh1-epoch20.npz", "rmsh2-epoch40.npz", "rmsh3-epoch60.npz"]
+    # Face count changes as the shape grows (the target length is absolute).
+    assert len({s.n_faces for s in run.snapshots}) > 1
+
+
+@pytest.mark.slow
+def test_run_directory_layout(grown):
+    run, infos, summary, out = grown
+    for name in ["config.json", "log.csv", "final.obj", "final.ply", "summary.json",
+                 "renders/turntable.png", "evolution.gif"]:
+        assert (out / name).is_file(), name
+    rows = (out / "log.csv").read_text().strip().splitlines()
+    assert rows[0].startswith("epoch,loss")
+    assert len(rows) == 61
+    s = json.loads((out / "summary.json").read_text())
+    assert s["faces"] == len(run.faces) and s["epochs"] == 60
+    assert 0.9 <= s["fq_mean"] <= 1.0
+    snap = np.load(out / "snapshots" / "rmsh1-epoch20.npz")
+    for key in ["deformed_verts", "deformed_faces", "original_verts", "original_faces", "new2old_fi",
+                "original_vsel", "deformed_vsel", "original_geometry_xyz_for_current_triangles",
+                "deform_by_csd_cfg", "dataset_cfg", "radmesh_exp_avg", "radmesh_exp_avg_sq",
+                "radmesh_adam_step", "radmesh_rng"]:
+        assert key in snap.files, key
+    assert snap["new2old_fi"].shape[0] == snap["deformed_faces"].shape[0]
+    # preserved faces keep their original index; faces made by remeshing are -1
+    fo = snap["new2old_fi"]
+    assert (fo == -1).any() and (fo >= 0).any()
+    # the original-surface map lies on the original sphere
+    oxyz = snap["original_geometry_xyz_for_current_triangles"]
+    r = np.linalg.norm(oxyz, axis=1)
+    assert np.abs(r - 1).max() < 0.02
+    s1 = load_snapshot(out / "snapshots" / "rmsh1-epoch20.npz")
+    assert s1.index == 1 and s1.epoch == 20
+
+
+def _small_run(tmp_path, cap_problem, name, epochs=24, every=8, **over):
+    V, F, T, sel, target = cap_problem
+    cfg = _config(epochs, every, **{"guidance.kind": "target", "guidance.target": str(target), **over})
+    return Run((V, F), sel, cfg, make_guidance("target", **cfg.guidance_options()), out_dir=tmp_path / name)
+
+
+@pytest.mark.slow
+def test_resume_equivalence(tmp_path, cap_problem):
+    a = _small_run(tmp_path, cap_problem, "a")
+    while not a.done:
+        a.step()
+    # b is "killed" after 13 epochs: it resumes from its last snapshot (epoch 8)
+    b = _small_run(tmp_path, cap_problem, "b")
+    for _ in range(13):
+        b.step()
+    del b
+    b = Run.resume(tmp_path / "b")
+    assert b.epoch == 8
+    while not b.done:
+        b.step()
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    # c checkpoints mid-interval (Ctrl-C) and resumes from exactly there
+    c = _small_run(tmp_path, cap_problem, "c")
+    for _ in range(13):
+        c.step()
+    c.save()
+    c = Run.resume(tmp_path / "c")
+    assert c.epoch == 13
+    while not c.done:
+        c.step()
+    np.testing.assert_array_equal(a.vertices, c.vertices)
+    assert len((tmp_path / "c" / "log.csv").read_text().strip().splitlines()) == 25
+
+
+@pytest.mark.slow
+def test_interpolated_optimizer_state_switch(tmp_path, cap_problem):
+    on = _small_run(tmp_path, cap_problem, "on", epochs=8, every=4)
+    off = _small_run(tmp_path, cap_problem, "off", epochs=8, every=4,
+                     **{"remesh.interpolate_optimizer_state": "false"})
+    for _ in range(4):
+        on.step()
+        off.step()
+    # right after the first remesh
+    assert on.adam.step_count == 8 and off.adam.step_count == 0
+    assert float(on.adam.exp_avg_sq.abs().sum()) > 0
+    assert float(off.adam.exp_avg.abs().sum()) == 0 and float(off.adam.exp_avg_sq.abs().sum()) == 0
+    assert on.q.shape[0] == len(on.base_vertices)
+    # moments are per-vertex attributes of the new mesh
+    assert on.adam.exp_avg.shape == (len(on.base_vertices), 6)
+
+
+def test_empty_and_bad_selection(cap_problem, tmp_path):
+    V, F, T, sel, target = cap_problem
+    cfg = _config(2, 1, **{"guidance.kind": "target", "guidance.target": str(target)})
+    g = make_guidance("target", **cfg.guidance_options())
+    with pytest.raises(SelectionError, match="empty"):
+        Run((V, F), np.zeros(len(V), bool), cfg, g)
+    with pytest.raises(SelectionError, match="vertices"):
+        Run((V, F), np.ones(len(V) - 1, bool), cfg, g)
+
+
+@pytest.mark.slow
+def test_select_all_is_global_mode(cap_problem):
+    V, F, T, sel, target = cap_problem
+    cfg = RunConfig.preset("global").with_overrides(
+        ["epochs=3", "remesh.every=3", "render.resolution=48", "render.views=2", "device=cpu",
+         "guidance.kind=target", f"guidance.target={target}"])
+    run = Run((V, F), np.ones(len(V), bool), cfg, make_guidance("target", **cfg.guidance_options()))
+    assert not run.local and run.inflation == 0.0
+    for _ in range(3):
+        run.step()
+    assert run.selection.all() and run.remesh_count == 1
+
+
+def test_nan_geometry_stops_with_message(cap_problem, tmp_path):
+    V, F, T, sel, target = cap_problem
+    cfg = _config(5, 100, **{"guidance.kind": "target", "guidance.target": str(target),
+                             "inflate.enabled": "false", "remesh.enabled": "false"})
+    run = Run((V, F), sel, cfg, make_guidance("target", **cfg.guidance_options()), out_dir=tmp_path / "n")
+    run.step()
+    with torch.no_grad():
+        run.q[:] = float("nan")
+    with pytest.raises(RunError, match="NaN"):
+        run.step()
+    assert (tmp_path / "n" / "snapshots" / "rmsh0-epoch0.npz").is_file()
