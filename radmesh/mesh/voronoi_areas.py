@@ -1,0 +1,35 @@
+"""Mixed Voronoi vertex areas (the diagonal of libigl's Voronoi mass matrix)."""
+
+from __future__ import annotations
+
+import igl
+import numpy as np
+
+from radmesh.mesh._arrays import as_faces, as_vertices
+
+
+def voronoi_areas(V, F) -> np.ndarray:
+    """Mixed Voronoi area of every vertex (Meyer et al.: Voronoi cells for non-obtuse triangles,
+    area/2 or area/4 splits for obtuse ones), the diagonal of ``igl.massmatrix(V, F, VORONOI)``.
+    They sum to the total surface area.
+
+    Parameters
+    ----------
+    V : (n,3) float array or tensor
+    F : (m,3) int array or tensor
+
+    Returns
+    -------
+    (n,) float64 numpy array.
+
+    Example
+    -------
+    >>> import trimesh
+    >>> s = trimesh.creation.icosphere(2)
+    >>> bool(np.isclose(voronoi_areas(s.vertices, s.faces).sum(), s.area))
+    True
+    """
+    V = as_vertices(V)
+    F = as_faces(F, len(V))
+    M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
+    return np.asarray(M.diagonal(), dtype=np.float64)
