@@ -1,0 +1,1 @@
+"""The RADmesh viewer (``radmesh-viewer``): polyscope panels over ``radmesh.session``."""

@@ -1,0 +1,83 @@
+"""``radmesh-viewer [MESH] [--session DIR]``: the interactive viewer.
+
+With no display it prints how to proceed (``radmesh run`` or Xvfb/EGL) and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+NO_DISPLAY_MESSAGE = (
+    "radmesh-viewer needs a display, and none was found (DISPLAY / WAYLAND_DISPLAY are unset).\n"
+    "  * To run an edit without a GUI use the CLI:  radmesh run MESH --prompt TEXT --select SEL.npy --out DIR\n"
+    "  * To use the viewer on a headless machine start a virtual display, e.g.\n"
+    "        xvfb-run -a -s \"-screen 0 1600x1000x24\" radmesh-viewer MESH\n"
+    "    (apt-get install xvfb xauth libgl1 libgl1-mesa-dri), or render off-screen with EGL:\n"
+    "        radmesh-viewer MESH --backend egl --frames N --screenshot shot.png"
+)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="radmesh-viewer", description="RADmesh viewer: select, prompt, grow live, branch.")
+    p.add_argument("mesh", nargs="?", default=None, help="mesh to open (default: assets/spot.obj)")
+    p.add_argument("--session", default=None, metavar="DIR", help="session folder to open or create")
+    p.add_argument("--backend", default="auto", choices=["auto", "glfw", "egl"],
+                   help="polyscope backend (egl: off-screen, for scripted screenshots)")
+    p.add_argument("--frames", type=int, default=None, help="quit after N frames")
+    p.add_argument("--screenshot", default=None, help="write a screenshot (UI included) before quitting")
+    p.add_argument("--fps", type=float, default=30.0, help="frame-rate cap (default 30)")
+    return p.parse_args(argv)
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def init_polyscope(backend: str) -> None:
+    """Initialise polyscope for the viewer (``backend``: auto|glfw|egl)."""
+    import polyscope as ps
+
+    ps.set_use_prefs_file(False)
+    ps.set_program_name("RADmesh")
+    ps.set_build_default_gui_panels(False)
+    ps.set_open_imgui_window_for_user_callback(False)
+    ps.set_frame_tick_limit_fps_mode("ignore_limits")
+    ps.set_up_dir("y_up")
+    ps.set_ground_plane_mode("shadow_only")
+    ps.init({"auto": "", "glfw": "openGL3_glfw", "egl": "openGL3_egl"}[backend])
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    if a.backend != "egl" and not has_display():
+        print(NO_DISPLAY_MESSAGE, file=sys.stderr)
+        return 2
+    try:
+        init_polyscope(a.backend)
+    except RuntimeError as e:
+        print(f"radmesh-viewer: could not open an OpenGL window: {e}\n\n{NO_DISPLAY_MESSAGE}", file=sys.stderr)
+        return 2
+    from app.viewer import Viewer, ViewerOptions
+
+    viewer = Viewer(Path(a.mesh) if a.mesh else None, a.session, ViewerOptions(fps=a.fps))
+    viewer.attach()
+    try:
+        viewer.loop(max_frames=a.frames)
+        if a.screenshot:
+            import polyscope as ps
+
+            viewer.in_screenshot = True
+            ps.screenshot(a.screenshot, transparent_bg=False, include_UI=True)
+            viewer.in_screenshot = False
+    finally:
+        viewer.close()
+    for e in viewer.errors:
+        print(f"radmesh-viewer: {e}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

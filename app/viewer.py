@@ -1,0 +1,667 @@
+"""The RADmesh viewer: polyscope + its bundled imgui.
+
+One :class:`Viewer` owns the polyscope scene and is driven by :meth:`Viewer.frame` (the user
+callback). Only the main thread touches polyscope; the optimizer runs in a
+:class:`radmesh.session.RunWorker` thread and its updates are drained from a bounded queue every
+frame. The loop paces itself with ``time.sleep`` because polyscope never releases the GIL.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.camera import CameraView
+from app.lasso import LassoTool, lasso_select
+from app.selection_ops import grow_geodesic, grow_rings, load_selection, save_selection
+from radmesh.errors import RadmeshError
+from radmesh.session import RunWorker, Session
+
+MESH = "mesh"
+SELECTED_RGB = np.array([0.95, 0.30, 0.08])
+UNSELECTED_RGB = np.array([0.78, 0.78, 0.78])
+PANEL_W = 380
+
+
+@dataclass
+class ViewerOptions:
+    """Viewer settings. ``fps``: GUI frame-rate cap while idle; ``fps_running`` while a run is
+    stepping (lower leaves CPU to the optimizer); ``torch_threads``: threads for the worker."""
+
+    fps: float = 30.0
+    fps_running: float = 20.0
+    torch_threads: int | None = 1
+    default_mesh: Path = field(default_factory=lambda: Path(__file__).resolve().parent.parent / "assets" / "spot.obj")
+
+    def __post_init__(self) -> None:
+        if self.fps <= 0 or self.fps_running <= 0:
+            raise ValueError("fps and fps_running must be positive")
+
+
+class Viewer:
+    """State and panels of the viewer.
+
+    Args:
+        mesh_path: the mesh to open (None: the default mesh, unless ``session_dir`` holds a session).
+        session_dir: a session folder to open (if it holds ``session.json``) or to create.
+        options: :class:`ViewerOptions`.
+
+    Polyscope must be initialised before :meth:`attach` (``app.main`` does that).
+    """
+
+    def __init__(self, mesh_path: str | Path | None = None, session_dir: str | Path | None = None,
+                 options: ViewerOptions | None = None) -> None:
+        self.opt = options or ViewerOptions()
+        self.session: Session | None = None
+        self.errors: list[str] = []
+        self.status = ""
+        self.V = np.zeros((0, 3))
+        self.F = np.zeros((0, 3), np.int64)
+        self.selection = np.zeros(0, bool)
+        self.node_id = "original"
+        self.tl_index = 0
+        self.live = True            # follow the running edit's newest state
+        self.lasso = LassoTool()
+        self.visible_only = True
+        self.pick_mode = False
+        self.seed: int | None = None
+        self.grow_mode = 0          # 0 rings, 1 geodesic
+        self.grow_rings = 2
+        self.grow_radius = 0.1
+        self.wireframe = False
+        self.mesh_path_text = str(mesh_path or self.opt.default_mesh)
+        self.session_text = str(session_dir or "")
+        self.npy_text = "selection.npy"
+        self.export_text = "edited.obj"
+        self.prompt = ""
+        self.negative = ""
+        self.preset_idx = 0
+        self.presets = ["local", "global"]
+        self.guidance: dict[str, str] = {}
+        self.guidance_kinds: list[str] = []
+        self.guidance_idx = 0
+        self.target_text = ""
+        self.epochs = 30
+        self.adv = {"lr": 0.0, "lam": 0.0, "remesh_every": 0, "lr_schedule": "", "stage2_schedule": ""}
+        self.worker: RunWorker | None = None
+        self.worker_node: str | None = None
+        self.worker_norm: Any = None
+        self.losses: list[float] = []
+        self.epoch = 0
+        self.total_epochs = 0
+        self.renders: np.ndarray | None = None
+        self._renders_dirty = False
+        self._renders_t = 0.0
+        self.frames = 0
+        self.frame_times: list[float] = []
+        self.in_screenshot = False
+        self.item_rects: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {}
+        self.n_registrations = 0
+        self.n_updates = 0
+        self._want_mouse = False
+        self._load_guidance_list()
+        self._open_initial(mesh_path, session_dir)
+
+    # ------------------------------------------------------------------------------ opening
+    def _open_initial(self, mesh_path: str | Path | None, session_dir: str | Path | None) -> None:
+        if session_dir is not None and (Path(session_dir) / "session.json").exists():
+            self.open_session(session_dir)
+        else:
+            self.open_mesh(mesh_path or self.opt.default_mesh, session_dir)
+
+    def open_mesh(self, path: str | Path, session_dir: str | Path | None = None) -> bool:
+        """Load a mesh into a fresh session. On failure the error is shown in the UI; returns ok."""
+        from radmesh.mesh import load_mesh
+
+        try:
+            mesh = load_mesh(path)
+            session = Session(mesh, session_dir)
+        except (RadmeshError, OSError) as e:
+            self.error(f"{type(e).__name__}: {e}")
+            return False
+        self._stop_worker()
+        self.session = session
+        self.mesh_path_text = str(path)
+        self.show_node("original", 0)
+        self.status = f"opened {path} ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)"
+        self._home = True
+        return True
+
+    def open_session(self, directory: str | Path) -> bool:
+        try:
+            s = Session.open(directory)
+        except RadmeshError as e:
+            self.error(f"{type(e).__name__}: {e}")
+            return False
+        self._stop_worker()
+        self.session = s
+        self.session_text = str(directory)
+        self.show_node(s.current, -1)
+        self.status = f"opened session {directory} ({len(s.nodes)} nodes)"
+        return True
+
+    def error(self, msg: str) -> None:
+        self.errors.append(msg)
+        self.errors = self.errors[-5:]
+
+    def _load_guidance_list(self) -> None:
+        try:
+            from radmesh.guidance import available_guidance
+
+            self.guidance = dict(available_guidance())
+        except Exception as e:  # the panel must open even if guidance discovery fails
+            self.guidance = {"target": "ok"}
+            self.error(f"guidance discovery failed: {type(e).__name__}: {e}")
+        self.guidance_kinds = list(self.guidance)
+        ok = [i for i, k in enumerate(self.guidance_kinds) if self.guidance_ok(k)]
+        pref = [i for i in ok if self.guidance_kinds[i] == "target"]
+        self.guidance_idx = (pref or ok or [0])[0] if self.guidance_kinds else 0
+
+    def guidance_ok(self, kind: str) -> bool:
+        """Whether ``available_guidance()`` reported the kind as runnable here."""
+        r = self.guidance.get(kind)
+        if isinstance(r, tuple):
+            return bool(r[0])
+        if isinstance(r, bool):
+            return r
+        text = str(r or "").strip().lower()
+        return text in ("", "ok", "available", "yes", "true") or text.startswith(("ok", "available"))
+
+    # ------------------------------------------------------------------------------ display
+    def show_node(self, node_id: str, index: int = -1) -> None:
+        """Display timeline entry ``index`` of a node (keeps running edits running)."""
+        assert self.session is not None
+        tl = self.session.timeline(node_id)
+        if not tl:
+            self.error(f"{node_id} has no snapshot yet")
+            return
+        index = index % len(tl)
+        try:
+            g = self.session.geometry(node_id, index)
+        except RadmeshError as e:
+            self.error(str(e))
+            return
+        self.node_id, self.tl_index = node_id, index
+        self.live = index == len(tl) - 1
+        self.set_mesh(g.vertices, g.faces, np.zeros(len(g.vertices), bool))
+        self.shown_selection_of_run = g.selection
+
+    def set_mesh(self, V: np.ndarray, F: np.ndarray, selection: np.ndarray | None = None) -> None:
+        """Register new connectivity (re-registers the polyscope mesh and its quantities)."""
+        import polyscope as ps
+
+        self.V = np.asarray(V, np.float64)
+        self.F = np.asarray(F, np.int64)
+        self.selection = np.zeros(len(V), bool) if selection is None else np.asarray(selection, bool).copy()
+        self.seed = None
+        m = ps.register_surface_mesh(MESH, self.V, self.F, smooth_shade=True,
+                                     edge_width=1.0 if self.wireframe else 0.0)
+        m.set_selection_mode("vertices_only")
+        self.n_registrations += 1
+        self._refresh_selection()
+
+    def update_positions(self, V: np.ndarray) -> None:
+        import polyscope as ps
+
+        self.V = np.asarray(V, np.float64)
+        ps.get_surface_mesh(MESH).update_vertex_positions(self.V)
+        self.n_updates += 1
+
+    def _refresh_selection(self) -> None:
+        import polyscope as ps
+
+        if not ps.has_surface_mesh(MESH):
+            return
+        col = np.where(self.selection[:, None], SELECTED_RGB, UNSELECTED_RGB)
+        ps.get_surface_mesh(MESH).add_color_quantity("selection", col, defined_on="vertices", enabled=True)
+
+    def set_selection(self, mask: np.ndarray) -> None:
+        self.selection = np.asarray(mask, bool).copy()
+        self._refresh_selection()
+
+    # ------------------------------------------------------------------------------ selection
+    def apply_lasso(self, polygon: np.ndarray, mode: str, cam: CameraView | None = None) -> int:
+        """Add (or subtract) the visible vertices inside ``polygon`` (window pixels). Returns the
+        number of vertices the lasso hit."""
+        cam = cam or CameraView.from_polyscope()
+        hit = lasso_select(self.V, self.F, polygon, cam, visible_only=self.visible_only)
+        sel = self.selection | hit if mode == "add" else self.selection & ~hit
+        self.set_selection(sel)
+        self.status = f"lasso {mode}: {int(hit.sum())} vertices; {int(sel.sum())} selected"
+        return int(hit.sum())
+
+    def pick_seed(self, xy: tuple[float, float]) -> int | None:
+        import polyscope as ps
+
+        r = ps.pick(screen_coords=(float(xy[0]), float(xy[1])))
+        if not r.is_hit or r.structure_name != MESH:
+            return None
+        d = r.structure_data
+        idx = int(d["index"])
+        if d.get("element_type") == "face":
+            b = np.asarray(d.get("bary_coords", [1, 0, 0]))
+            idx = int(self.F[idx][int(np.argmax(b))])
+        elif d.get("element_type") != "vertex":
+            return None
+        self.seed = idx
+        self.set_selection(self.selection | (np.arange(len(self.V)) == idx))
+        self.status = f"seed vertex {idx}"
+        return idx
+
+    def grow(self) -> None:
+        seeds = self.selection if self.selection.any() else (np.array([self.seed]) if self.seed is not None else None)
+        if seeds is None:
+            self.error("pick a seed vertex (enable 'Click to pick seed' and click the mesh) or lasso first")
+            return
+        if self.grow_mode == 0:
+            sel = grow_rings(self.F, len(self.V), seeds, self.grow_rings)
+        else:
+            scale = float(np.ptp(self.V, axis=0).max())
+            sel = grow_geodesic(self.V, self.F, seeds, self.grow_radius * scale)
+        self.set_selection(sel)
+
+    # ------------------------------------------------------------------------------ runs
+    def overrides(self) -> list[str]:
+        out = []
+        if self.adv["lr"] > 0:
+            out.append(f"optim.lr={self.adv['lr']}")
+        if self.adv["lam"] > 0:
+            out.append(f"deform.lam={self.adv['lam']}")
+        if self.adv["remesh_every"] > 0:
+            out.append(f"remesh.every={int(self.adv['remesh_every'])}")
+        if self.adv["lr_schedule"].strip():
+            out.append(f"optim.lr_schedule={self.adv['lr_schedule'].strip()}")
+        if self.adv["stage2_schedule"].strip():
+            out.append(f"guidance.stage2_schedule={self.adv['stage2_schedule'].strip()}")
+        return out
+
+    def start_grow(self, guidance_factory: Any = None) -> bool:
+        """Make a child edit of the displayed state with the current selection and prompt, and
+        start it in a worker thread. An empty selection means a global deformation."""
+        assert self.session is not None
+        if self.worker is not None and self.worker.alive:
+            self.error("a run is already going: Stop it first (or wait for it to finish)")
+            return False
+        kind = self.guidance_kinds[self.guidance_idx] if self.guidance_kinds else "target"
+        if not self.guidance_ok(kind):
+            self.error(f"guidance {kind!r} cannot run here: {self.guidance.get(kind)}")
+            return False
+        sel = self.selection if self.selection.any() and not self.selection.all() else None
+        preset = self.presets[self.preset_idx] if sel is not None else "global"
+        try:
+            node = self.session.new_edit(self.node_id, self.tl_index, selection=sel, prompt=self.prompt,
+                                         negative_prompt=self.negative, preset=preset, guidance=kind,
+                                         target=self.target_text or None, epochs=int(self.epochs),
+                                         overrides=self.overrides())
+            self.worker = self.session.start(node.id, guidance_factory=guidance_factory,
+                                             torch_threads=self.opt.torch_threads)
+        except RadmeshError as e:
+            self.error(f"{type(e).__name__}: {e}")
+            return False
+        self.worker_node = node.id
+        self.worker_norm = None
+        self.node_id, self.tl_index, self.live = node.id, 0, True
+        self.losses, self.epoch, self.total_epochs = [], 0, int(self.epochs)
+        self.status = f"starting {node.label()}"
+        return True
+
+    def resume_node(self) -> bool:
+        assert self.session is not None
+        try:
+            self.worker = self.session.resume(self.node_id, torch_threads=self.opt.torch_threads)
+        except RadmeshError as e:
+            self.error(f"{type(e).__name__}: {e}")
+            return False
+        self.worker_node, self.worker_norm, self.live = self.node_id, None, True
+        return True
+
+    def _stop_worker(self) -> None:
+        if self.worker is not None and self.worker.alive:
+            self.worker.stop(wait=True)
+            self.drain()
+
+    def drain(self) -> int:
+        """Consume the worker's queued updates (main thread). Returns how many were consumed."""
+        w = self.worker
+        if w is None:
+            return 0
+        ups = w.poll()
+        for u in ups:
+            if u.kind == "error":
+                self.error(f"run failed: {u.message.splitlines()[0]}")
+                if self.session is not None and self.worker_node:
+                    self.session.mark_error(self.worker_node, u.message)
+                continue
+            if self.worker_norm is None and w.run is not None:
+                self.worker_norm = w.run.normalization
+            if u.info is not None:
+                self.losses.append(float(u.info.loss))
+            self.epoch, self.total_epochs = u.epoch, u.total_epochs
+            if u.renders is not None:
+                self.renders, self._renders_dirty = u.renders, True
+            if u.kind in ("stopped", "done"):
+                self.status = f"{self.worker_node} {u.kind} at epoch {u.epoch}"
+                if self.live and self.node_id == self.worker_node:
+                    self.show_node(self.worker_node, -1)
+                continue
+            if u.vertices is None or not (self.live and self.node_id == self.worker_node):
+                continue
+            Vu = self.worker_norm.inverse(u.vertices) if self.worker_norm is not None else u.vertices
+            if u.faces is not None or len(Vu) != len(self.V) or u.kind == "started":
+                F = u.faces if u.faces is not None else self.F
+                self.set_mesh(Vu, F, np.zeros(len(Vu), bool))
+                self.shown_selection_of_run = u.selection
+            else:
+                self.update_positions(Vu)
+        if ups and self.live and self.session is not None and self.node_id == self.worker_node:
+            self.tl_index = max(0, len(self.session.timeline(self.node_id)) - 1)
+        return len(ups)
+
+    def _show_renders(self) -> None:
+        import polyscope as ps
+
+        if not self._renders_dirty or self.renders is None or time.perf_counter() - self._renders_t < 1.0:
+            return
+        imgs = np.asarray(self.renders)[-8:]
+        n, H, W = imgs.shape[:3]
+        step = max(1, int(np.ceil(H / 96)))
+        strip = np.concatenate(list(imgs[:, ::step, ::step, :3]), axis=1).astype(np.float32) / 255.0
+        ps.add_color_image_quantity("latest renders", strip, enabled=True, show_fullscreen=False,
+                                    show_in_imgui_window=True)
+        self._renders_dirty, self._renders_t = False, time.perf_counter()
+
+    # ------------------------------------------------------------------------------ the frame
+    def frame(self) -> None:
+        """The polyscope user callback: input, queue, panels."""
+        import polyscope.imgui as psim
+
+        t0 = time.perf_counter()
+        self.frames += 1
+        self.drain()
+        if not self.in_screenshot:
+            self._show_renders()
+            self._handle_mouse(psim)
+        self._panel(psim)
+        self.frame_times.append(time.perf_counter() - t0)
+        self.frame_times = self.frame_times[-600:]
+
+    def _handle_mouse(self, psim: Any) -> None:
+        io = psim.GetIO()
+        if not psim.IsMousePosValid():
+            return
+        pos = tuple(io.MousePos)
+        over_ui = bool(io.WantCaptureMouse) and not self.lasso.active
+        res = self.lasso.feed(pos, bool(psim.IsMouseDown(0)), ctrl=bool(io.KeyCtrl), shift=bool(io.KeyShift),
+                              over_ui=over_ui)
+        if self.lasso.active:
+            psim.SetNextFrameWantCaptureMouse(True)      # keep Shift+drag from panning
+            pts = np.asarray(self.lasso.points + [pos], np.float32)
+            if len(pts) >= 2:
+                dl = psim.GetForegroundDrawList()
+                col = psim.IM_COL32(255, 140, 0, 230) if self.lasso.mode == "add" else psim.IM_COL32(60, 160, 255, 230)
+                dl.AddPolyline(pts, col, psim.ImDrawFlags_Closed, 2.0)
+        if res is not None:
+            self.apply_lasso(*res)
+        elif (self.pick_mode and psim.IsMouseReleased(0) and not io.WantCaptureMouse and not io.KeyCtrl
+              and not io.KeyShift):
+            dx, dy = psim.GetMouseDragDelta(0, 0.0)
+            if abs(dx) + abs(dy) < 3:
+                self.pick_seed(pos)
+
+    def _button(self, psim: Any, label: str, enabled: bool = True) -> bool:
+        if not enabled:
+            psim.BeginDisabled(True)
+        hit = psim.Button(label)
+        self.item_rects[label] = (psim.GetItemRectMin(), psim.GetItemRectMax())
+        if not enabled:
+            psim.EndDisabled()
+        return hit and enabled
+
+    def _panel(self, psim: Any) -> None:
+        import polyscope as ps
+
+        w, h = ps.get_window_size()
+        psim.SetNextWindowPos((8, 8), psim.ImGuiCond_Always if self.in_screenshot else psim.ImGuiCond_FirstUseEver)
+        psim.SetNextWindowSize((PANEL_W, max(200, h - 16)), psim.ImGuiCond_FirstUseEver)
+        psim.Begin("RADmesh", True)
+        self.panel_rect = (psim.GetWindowPos(), psim.GetWindowSize())
+        for e in self.errors:
+            psim.TextColored((1.0, 0.35, 0.3, 1.0), e)
+        if self.errors and self._button(psim, "Dismiss errors"):
+            self.errors = []
+        if self.status:
+            psim.TextWrapped(self.status)
+        open_flag = psim.ImGuiTreeNodeFlags_DefaultOpen
+        if psim.CollapsingHeader("File", open_flag):
+            self._file_panel(psim)
+        if psim.CollapsingHeader("Selection", open_flag):
+            self._selection_panel(psim)
+        if psim.CollapsingHeader("Prompt", open_flag):
+            self._prompt_panel(psim)
+        if psim.CollapsingHeader("Run", open_flag):
+            self._run_panel(psim)
+        if psim.CollapsingHeader("Timeline & edits", open_flag):
+            self._timeline_panel(psim)
+        psim.End()
+
+    def _file_panel(self, psim: Any) -> None:
+        _, self.mesh_path_text = psim.InputText("mesh", self.mesh_path_text)
+        if self._button(psim, "Open mesh"):
+            self.open_mesh(self.mesh_path_text)
+        psim.SameLine()
+        ch, self.wireframe = psim.Checkbox("wireframe", self.wireframe)
+        if ch:
+            import polyscope as ps
+
+            ps.get_surface_mesh(MESH).set_edge_width(1.0 if self.wireframe else 0.0)
+        _, self.session_text = psim.InputText("session", self.session_text)
+        if self._button(psim, "Save session"):
+            self.save_session()
+        psim.SameLine()
+        if self._button(psim, "Open session"):
+            self.open_session(self.session_text)
+        _, self.export_text = psim.InputText("export", self.export_text)
+        if self._button(psim, "Export OBJ/PLY"):
+            self.export()
+
+    def save_session(self) -> None:
+        assert self.session is not None
+        try:
+            d = self.session.save(self.session_text.strip() or None)
+            self.session_text = str(d)
+            self.status = f"session saved to {d}"
+        except RadmeshError as e:
+            self.error(str(e))
+
+    def export(self) -> None:
+        assert self.session is not None
+        try:
+            p = self.session.export(self.node_id, self.export_text, self.tl_index)
+            self.status = f"exported {p}"
+        except (RadmeshError, OSError) as e:
+            self.error(f"export failed: {e}")
+
+    def _selection_panel(self, psim: Any) -> None:
+        n = int(self.selection.sum())
+        psim.Text(f"{n} / {len(self.V)} vertices selected" + ("  (none = global)" if n == 0 else ""))
+        psim.TextWrapped("Lasso: Ctrl+drag adds, Shift+drag subtracts.")
+        _, self.visible_only = psim.Checkbox("visible only", self.visible_only)
+        psim.SameLine()
+        _, self.pick_mode = psim.Checkbox("click to pick seed", self.pick_mode)
+        _, self.grow_mode = psim.Combo("grow by", self.grow_mode, ["rings", "geodesic radius"])
+        if self.grow_mode == 0:
+            _, self.grow_rings = psim.SliderInt("rings", self.grow_rings, 1, 20)
+        else:
+            _, self.grow_radius = psim.SliderFloat("radius (x size)", self.grow_radius, 0.005, 0.5)
+        if self._button(psim, "Grow selection"):
+            self.grow()
+        psim.SameLine()
+        if self._button(psim, "Invert"):
+            self.set_selection(~self.selection)
+        psim.SameLine()
+        if self._button(psim, "Clear"):
+            self.set_selection(np.zeros(len(self.V), bool))
+        psim.SameLine()
+        if self._button(psim, "Select all"):
+            self.set_selection(np.ones(len(self.V), bool))
+        _, self.npy_text = psim.InputText(".npy", self.npy_text)
+        if self._button(psim, "Save selection"):
+            try:
+                save_selection(self.npy_text, self.selection)
+                self.status = f"saved {self.npy_text}"
+            except OSError as e:
+                self.error(f"cannot save selection: {e}")
+        psim.SameLine()
+        if self._button(psim, "Load selection"):
+            try:
+                self.set_selection(load_selection(self.npy_text, len(self.V)))
+            except RadmeshError as e:
+                self.error(str(e))
+
+    def _prompt_panel(self, psim: Any) -> None:
+        _, self.prompt = psim.InputText("prompt", self.prompt)
+        _, self.negative = psim.InputText("negative", self.negative)
+        _, self.preset_idx = psim.Combo("preset", self.preset_idx, self.presets)
+        kinds = self.guidance_kinds
+        cur = kinds[self.guidance_idx] if kinds else ""
+        if psim.BeginCombo("guidance", cur):
+            for i, k in enumerate(kinds):
+                ok = self.guidance_ok(k)
+                if psim.Selectable(k, i == self.guidance_idx, 0 if ok else psim.ImGuiSelectableFlags_Disabled):
+                    self.guidance_idx = i
+                if not ok and psim.IsItemHovered(psim.ImGuiHoveredFlags_AllowWhenDisabled):
+                    psim.SetTooltip(str(self.guidance[k]))
+            psim.EndCombo()
+        if cur == "target":
+            _, self.target_text = psim.InputText("target mesh", self.target_text)
+            psim.SameLine()
+            if self._button(psim, "Pick..."):
+                self._pick_target_file()
+        _, self.epochs = psim.InputInt("epochs", self.epochs)
+        self.epochs = max(1, self.epochs)
+        if psim.TreeNode("Advanced (0 / empty = preset)"):
+            _, self.adv["lr"] = psim.InputFloat("lr", self.adv["lr"], 0.0, 0.0, "%.5f")
+            _, self.adv["lam"] = psim.InputFloat("lambda", self.adv["lam"])
+            _, self.adv["remesh_every"] = psim.InputInt("remesh every", int(self.adv["remesh_every"]))
+            _, self.adv["lr_schedule"] = psim.InputText("lr schedule", self.adv["lr_schedule"])
+            _, self.adv["stage2_schedule"] = psim.InputText("stage-2 schedule", self.adv["stage2_schedule"])
+            psim.TreePop()
+
+    def _pick_target_file(self) -> None:
+        """A native file dialog when tkinter is present; else the typed path stays."""
+        try:
+            import tkinter
+            from tkinter import filedialog
+
+            root = tkinter.Tk()
+            root.withdraw()
+            p = filedialog.askopenfilename(title="Target mesh", filetypes=[("meshes", "*.obj *.ply *.off *.stl")])
+            root.destroy()
+            if p:
+                self.target_text = p
+        except Exception as e:
+            self.error(f"no file dialog available ({type(e).__name__}); type the target path instead")
+
+    def _run_panel(self, psim: Any) -> None:
+        w = self.worker
+        running = w is not None and w.alive
+        if self._button(psim, "Grow", not running):
+            self.start_grow()
+        psim.SameLine()
+        if self._button(psim, "Resume" if running and w.paused else "Pause", running):
+            w.resume() if w.paused else w.pause()
+        psim.SameLine()
+        if self._button(psim, "Stop", running):
+            w.stop(wait=False)
+        node = self.session.nodes.get(self.node_id) if self.session else None
+        if node is not None and node.status in ("stopped", "interrupted") and not running:
+            psim.SameLine()
+            if self._button(psim, "Continue"):
+                self.resume_node()
+        total = max(self.total_epochs, 1)
+        frac = min(1.0, self.epoch / total)
+        psim.ProgressBar(frac, (-1.0, 0.0), f"epoch {self.epoch}/{self.total_epochs}")
+        if w is not None:
+            el = w.elapsed
+            done = max(w.epochs_stepped, 0)
+            eta = (el / done) * (self.total_epochs - self.epoch) if done else float("nan")
+            state = w.state
+            psim.Text(f"{state}  elapsed {el:6.1f}s  ETA {eta:6.1f}s" if done else f"{state}  elapsed {el:6.1f}s")
+        if self.losses:
+            vals = np.asarray(self.losses[-400:], np.float32)
+            psim.PlotLines("loss", vals, 0, f"{vals[-1]:.4g}", graph_size=(0, 60))
+
+    def _timeline_panel(self, psim: Any) -> None:
+        assert self.session is not None
+        tl = self.session.timeline(self.node_id)
+        n = len(tl)
+        psim.Text(f"showing {self.session.nodes[self.node_id].label()}  ({len(self.F)} faces)")
+        if n > 1:
+            ch, idx = psim.SliderInt("snapshot", self.tl_index, 0, n - 1)
+            self.item_rects["snapshot"] = (psim.GetItemRectMin(), psim.GetItemRectMax())
+            if ch:
+                self.show_node(self.node_id, idx)
+        if n:
+            e = tl[min(self.tl_index, n - 1)]
+            psim.Text(f"{e.name}  epoch {e.epoch}  faces {len(self.F)}")
+        if self._button(psim, "New edit from here"):
+            self.live = False
+            self.set_selection(np.zeros(len(self.V), bool))
+            self.status = "new edit: select a region, set the prompt and press Grow"
+        psim.Separator()
+        self._tree_node(psim, "original")
+
+    def _tree_node(self, psim: Any, nid: str) -> None:
+        assert self.session is not None
+        node = self.session.nodes[nid]
+        flags = psim.ImGuiTreeNodeFlags_DefaultOpen | psim.ImGuiTreeNodeFlags_OpenOnArrow
+        if not node.children:
+            flags |= psim.ImGuiTreeNodeFlags_Leaf
+        if nid == self.node_id:
+            flags |= psim.ImGuiTreeNodeFlags_Selected
+        label = node.label() + ("" if node.is_root else f"  [{node.status} {node.epoch}/{node.total_epochs}]")
+        opened = psim.TreeNodeEx(f"{label}##{nid}", flags)
+        if psim.IsItemClicked():
+            self.show_node(nid, -1)
+        if opened:
+            for c in node.children:
+                self._tree_node(psim, c)
+            psim.TreePop()
+
+    # ------------------------------------------------------------------------------ loop
+    def attach(self) -> None:
+        import polyscope as ps
+
+        ps.set_user_callback(self.frame)
+        ps.set_files_dropped_callback(self._dropped)
+
+    def _dropped(self, paths: list[str]) -> None:
+        if paths:
+            self.open_mesh(paths[0])
+
+    def tick(self) -> None:
+        """One frame (main thread)."""
+        import polyscope as ps
+
+        ps.frame_tick()
+
+    def loop(self, max_frames: int | None = None) -> None:
+        """Run until the window closes: frame_tick + a Python sleep to the frame budget."""
+        import polyscope as ps
+
+        k = 0
+        while not ps.window_requests_close() and (max_frames is None or k < max_frames):
+            t0 = time.perf_counter()
+            self.tick()
+            k += 1
+            running = self.worker is not None and self.worker.alive and not self.worker.paused
+            budget = 1.0 / (self.opt.fps_running if running else self.opt.fps)
+            time.sleep(max(0.002, budget - (time.perf_counter() - t0)))
+        self._stop_worker()
+
+    def close(self) -> None:
+        self._stop_worker()
