@@ -1,0 +1,218 @@
+"""Hugging Face plumbing for the text guidances: cache paths, offline detection, loading through
+diffusers ``from_pretrained`` with specific, actionable errors, and the on-disk prompt-embedding
+cache.
+
+Everything reads the environment at call time (``HF_HOME``, ``HF_HUB_CACHE``, ``HF_HUB_OFFLINE``),
+so a test or a user can point it elsewhere without re-importing ``huggingface_hub``.
+"""
+
+from __future__ import annotations
+
+import gc
+import hashlib
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+
+from radmesh.errors import GuidanceUnavailable
+
+TEXT_EXTRA_HINT = ('the text guidances need the [text] extra: pip install "radmesh[text]" '
+                   "(diffusers, transformers, sentencepiece, accelerate, huggingface_hub)")
+
+GATED_PREFIXES = ("DeepFloyd/",)
+
+
+def require_text_extra() -> None:
+    """Raise ``GuidanceUnavailable`` naming the missing package if the [text] extra is absent."""
+    for mod in ("diffusers", "transformers", "huggingface_hub", "sentencepiece", "accelerate"):
+        try:
+            __import__(mod)
+        except ImportError as e:
+            raise GuidanceUnavailable(f"python package {mod!r} is missing ({e}); {TEXT_EXTRA_HINT}") from None
+
+
+def hf_home() -> Path:
+    """``$HF_HOME``, else ``$XDG_CACHE_HOME/huggingface``, else ``~/.cache/huggingface``."""
+    if os.environ.get("HF_HOME"):
+        return Path(os.environ["HF_HOME"]).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "huggingface"
+
+
+def hub_cache_dir() -> Path:
+    """The model cache: ``$HF_HUB_CACHE`` (or ``$HUGGINGFACE_HUB_CACHE``), else ``hf_home()/hub``."""
+    for var in ("HF_HUB_CACHE", "HUGGINGFACE_HUB_CACHE"):
+        if os.environ.get(var):
+            return Path(os.environ[var]).expanduser()
+    return hf_home() / "hub"
+
+
+def is_offline() -> bool:
+    """True when ``HF_HUB_OFFLINE`` (or ``TRANSFORMERS_OFFLINE``) is set to a true value."""
+    return any(os.environ.get(v, "").strip().lower() in ("1", "true", "yes", "on")
+               for v in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE"))
+
+
+def default_embedding_cache_dir() -> Path:
+    """Prompt-embedding cache: ``$RADMESH_CACHE/prompt-embeds``, else ``$HF_HOME/radmesh/prompt-embeds``
+    when ``HF_HOME`` is set, else ``~/.cache/radmesh/prompt-embeds``."""
+    if os.environ.get("RADMESH_CACHE"):
+        return Path(os.environ["RADMESH_CACHE"]).expanduser() / "prompt-embeds"
+    if os.environ.get("HF_HOME"):
+        return Path(os.environ["HF_HOME"]).expanduser() / "radmesh" / "prompt-embeds"
+    return Path.home() / ".cache" / "radmesh" / "prompt-embeds"
+
+
+def download_command(kind: str) -> str:
+    return f"radmesh models download {kind}"
+
+
+def _licence_text(repo: str) -> str:
+    return (f"{repo} is a gated model: open https://huggingface.co/{repo} and accept its licence "
+            "(each DeepFloyd IF model, e.g. IF-I-XL and IF-II-L, has its own gate), then log in with "
+            "`hf auth login` (older clients: `huggingface-cli login`) or set HF_TOKEN to a read token")
+
+
+def translate_error(exc: BaseException, repo: str, kind: str) -> GuidanceUnavailable:
+    """Turn a loading failure into a ``GuidanceUnavailable`` that says what to do."""
+    name = type(exc).__name__
+    text = str(exc)
+    low = text.lower()
+    if isinstance(exc, torch.OutOfMemoryError) or "out of memory" in low:
+        return GuidanceUnavailable(oom_message(kind, text))
+    if isinstance(exc, ImportError):
+        return GuidanceUnavailable(f"cannot import what {repo} needs ({text}); {TEXT_EXTRA_HINT}")
+    if name == "GatedRepoError" or "gated" in low or "restricted" in low or " 403" in low or "401" in low \
+            or "authorized list" in low:
+        return GuidanceUnavailable(_licence_text(repo) + f". (Hub said: {name}: {text.splitlines()[0] if text else ''})")
+    if name == "RepositoryNotFoundError" or "repository not found" in low:
+        return GuidanceUnavailable(f"model {repo!r} does not exist on the Hub (or is private): check the model id "
+                                   "option (stage1_model / stage2_model / sd_model) or pass a local folder")
+    offline = is_offline()
+    if name in ("LocalEntryNotFoundError", "EntryNotFoundError", "OfflineModeIsEnabled") or "cache" in low \
+            or "offline" in low or "connect" in low or "resolve" in low or isinstance(exc, (OSError, ValueError)):
+        why = "HF_HUB_OFFLINE is set, so nothing is fetched" if offline else "it could not be fetched"
+        return GuidanceUnavailable(
+            f"model {repo} is not (fully) in the local Hugging Face cache at {hub_cache_dir()} and {why}. "
+            f"Download it once with `{download_command(kind)}` (on a machine with network"
+            + (", after accepting the licence and logging in" if repo.startswith(GATED_PREFIXES) else "")
+            + f"), or point HF_HOME / HF_HUB_CACHE at a cache that has it. ({name}: {text.splitlines()[0] if text else ''})")
+    return GuidanceUnavailable(f"loading {repo} failed: {name}: {text}")
+
+
+def oom_message(kind: str, detail: str = "") -> str:
+    extra = ("use the smaller DeepFloyd/IF-I-M-v1.0 and DeepFloyd/IF-II-M-v1.0 (stage1_model / "
+             "stage2_model), or set stage2_schedule='0' to skip stage II") if kind == "csd" else \
+        "use a smaller SD checkpoint"
+    return (f"CUDA ran out of memory in the {kind} guidance. Set cpu_offload=True (guidance.cpu_offload), "
+            f"{extra}, or render fewer views per batch. ({detail.splitlines()[0] if detail else ''})")
+
+
+def pretrained_kwargs(dtype: torch.dtype) -> dict[str, Any]:
+    """Common ``from_pretrained`` keyword arguments: fp16 weight files, the run's dtype, the cache
+    directory, offline when ``HF_HUB_OFFLINE`` is set."""
+    try:  # diffusers >= 0.36 renamed torch_dtype to dtype
+        from diffusers.utils import deprecation_utils
+
+        key = "dtype" if hasattr(deprecation_utils, "_resolve_dtype") else "torch_dtype"
+    except ImportError:
+        key = "torch_dtype"
+    kw: dict[str, Any] = {key: dtype, "cache_dir": str(hub_cache_dir())}
+    if is_offline():
+        kw["local_files_only"] = True
+    return kw
+
+
+def load_pretrained(cls: Any, repo: str, kind: str, *, variant: str | None = "fp16", **kw: Any) -> Any:
+    """``cls.from_pretrained(repo, variant=..., **kw)``; if the fp16 variant is missing from a repo
+    that is otherwise present, retry without a variant. Failures become ``GuidanceUnavailable``."""
+    try:
+        try:
+            return cls.from_pretrained(repo, variant=variant, **kw)
+        except ValueError as e:  # "You are trying to load the model files of the `variant=fp16`..."
+            if variant is None or "variant" not in str(e):
+                raise
+            return cls.from_pretrained(repo, **kw)
+    except GuidanceUnavailable:
+        raise
+    except Exception as e:  # noqa: BLE001 - every loading failure gets an actionable message
+        raise translate_error(e, repo, kind) from e
+
+
+def cached_snapshot(repo: str) -> Path | None:
+    """The local snapshot folder of ``repo`` if it is in the cache (no network), else None.
+    A local directory path is returned as is."""
+    p = Path(repo).expanduser()
+    if p.is_dir():
+        return p
+    try:
+        from huggingface_hub import snapshot_download
+
+        return Path(snapshot_download(repo, cache_dir=str(hub_cache_dir()), local_files_only=True))
+    except Exception:  # noqa: BLE001 - any failure means "not cached"
+        return None
+
+
+def free_module(obj: Any, attr: str) -> None:
+    """Drop ``obj.attr`` (e.g. a pipeline's T5 encoder) and release its memory."""
+    if getattr(obj, attr, None) is not None:
+        try:
+            obj.register_modules(**{attr: None})
+        except Exception:  # noqa: BLE001 - plain objects have no register_modules
+            setattr(obj, attr, None)
+    gc.collect()
+    if torch.cuda.is_available():
+        torch.cuda.empty_cache()
+
+
+class EmbeddingCache:
+    """Prompt embeddings on disk, one ``.pt`` file per (model key, text), written atomically.
+
+    Example
+    -------
+    >>> cache = EmbeddingCache("/tmp/emb")                       # doctest: +SKIP
+    >>> e = cache.get_or_compute("DeepFloyd/IF-I-XL-v1.0", ["a cow", ""], encode)   # doctest: +SKIP
+    """
+
+    def __init__(self, directory: str | Path | None = None) -> None:
+        self.directory = Path(directory).expanduser() if directory is not None else default_embedding_cache_dir()
+
+    def path(self, model_key: str, text: str) -> Path:
+        h = hashlib.sha256(f"{model_key}\n{text}".encode("utf-8")).hexdigest()[:40]
+        return self.directory / f"{h}.pt"
+
+    def get(self, model_key: str, text: str) -> torch.Tensor | None:
+        p = self.path(model_key, text)
+        if not p.is_file():
+            return None
+        try:
+            d = torch.load(p, map_location="cpu", weights_only=True)
+        except Exception:  # noqa: BLE001 - a corrupt cache entry is recomputed
+            return None
+        if d.get("model") != model_key or d.get("text") != text:
+            return None
+        return d["embeds"]
+
+    def put(self, model_key: str, text: str, embeds: torch.Tensor) -> None:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        p = self.path(model_key, text)
+        tmp = p.with_suffix(f".{os.getpid()}.tmp")
+        torch.save({"model": model_key, "text": text, "embeds": embeds.detach().float().cpu()}, tmp)
+        os.replace(tmp, p)
+
+    def has_all(self, model_key: str, texts: list[str]) -> bool:
+        return all(self.get(model_key, t) is not None for t in texts)
+
+    def get_or_compute(self, model_key: str, texts: list[str],
+                       encode: Callable[[list[str]], list[torch.Tensor]]) -> list[torch.Tensor]:
+        """Cached embeddings for ``texts``; the missing ones are computed with one ``encode`` call
+        (which receives only the missing texts) and stored."""
+        found = {t: self.get(model_key, t) for t in texts}
+        missing = [t for t in dict.fromkeys(texts) if found[t] is None]
+        if missing:
+            for t, e in zip(missing, encode(missing)):
+                self.put(model_key, t, e)
+                found[t] = e.detach().float().cpu()
+        return [found[t] for t in texts]
