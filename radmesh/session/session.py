@@ -312,16 +312,12 @@ class Session:
         from radmesh.config import RunConfig
 
         n = self._node(node_id)
-        ov = [f"guidance.kind={n.guidance}"]
-        if n.prompt:
-            ov.append(f"guidance.prompt={n.prompt}")
-        if n.negative_prompt:
-            ov.append(f"guidance.negative_prompt={n.negative_prompt}")
-        if n.target:
-            ov.append(f"guidance.target={n.target}")
+        ov: dict[str, Any] = {"guidance.kind": n.guidance, "guidance.prompt": n.prompt,
+                              "guidance.negative_prompt": n.negative_prompt, "guidance.target": n.target}
         if n.epochs is not None:
-            ov.append(f"epochs={n.epochs}")
-        return RunConfig.preset(n.preset).with_overrides(ov + list(n.overrides))
+            ov["epochs"] = int(n.epochs)
+        cfg = RunConfig.preset(n.preset).with_overrides(ov)
+        return cfg.with_overrides(list(n.overrides)) if n.overrides else cfg
 
     def start(self, node_id: str, *, guidance_factory: Callable[[Any], Any] | None = None,
               torch_threads: int | None = None, queue_size: int = 4) -> RunWorker:
@@ -459,7 +455,4 @@ class _SourceMesh:
 def _default_guidance(config: Any) -> Any:
     from radmesh.guidance import make_guidance
 
-    g = config.guidance
-    if g.kind == "target":
-        return make_guidance("target", target=g.target)
-    return make_guidance(g.kind, prompt=g.prompt, negative_prompt=g.negative_prompt)
+    return make_guidance(config.guidance.kind, **config.guidance_options())
