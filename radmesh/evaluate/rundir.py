@@ -1,0 +1,191 @@
+"""Reading what a run leaves on disk (see DESIGN.md "Run directory") into plain arrays."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from radmesh.errors import MeshError, RunError
+from radmesh.mesh import Normalization
+from radmesh.run.types import Snapshot, load_snapshot
+
+_SNAP = re.compile(r"rmsh(\d+)-epoch(\d+)\.npz$")
+_SEL_NAMES = ("selection", "vsel", "selected", "deformed_vsel", "radmesh_selection")
+
+
+def frame_from_json(text: str | None) -> Normalization | None:
+    """Parse a snapshot's ``radmesh_normalization`` record (``{"center": [..], "scale": s}``, with
+    ``normalized = (user − center)·scale``); None when absent or malformed."""
+    if not text:
+        return None
+    try:
+        return Normalization.from_dict(json.loads(text))
+    except (TypeError, ValueError):  # MeshError is a ValueError
+        return None
+
+
+@dataclass
+class MeshData:
+    """A triangle mesh as arrays: ``vertices (V,3) float64``, ``faces (F,3) int64``, optional ``selection (V,) bool``."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    selection: np.ndarray | None = None
+    path: Path | None = None
+
+
+def read_mesh(path: str | Path) -> MeshData:
+    """Load OBJ/PLY/OFF/STL as arrays (no vertex merging or reordering); a PLY vertex property named
+    ``selection`` (or ``vsel``/``selected``) becomes ``selection``. Raises ``MeshError``."""
+    import trimesh
+
+    p = Path(path)
+    if not p.exists():
+        raise MeshError(f"mesh file not found: {p}")
+    try:
+        m = trimesh.load(p, process=False, force="mesh")
+    except Exception as e:  # trimesh raises many types for bad files
+        raise MeshError(f"cannot read mesh {p}: {e}") from None
+    V = np.asarray(m.vertices, np.float64)
+    F = np.asarray(m.faces, np.int64)
+    if len(V) == 0 or len(F) == 0:
+        raise MeshError(f"mesh {p} is empty ({len(V)} vertices, {len(F)} faces)")
+    sel = None
+    raw = (m.metadata or {}).get("_ply_raw", {}).get("vertex", {}).get("data")
+    if raw is not None and raw.dtype.names:
+        for name in _SEL_NAMES:
+            if name in raw.dtype.names:
+                sel = np.asarray(raw[name]).reshape(-1).astype(bool)
+                break
+    return MeshData(V, F, sel if sel is not None and len(sel) == len(V) else None, p)
+
+
+def read_log(path: str | Path) -> dict[str, np.ndarray]:
+    """``log.csv`` as columns: name → ``(rows,) float64`` (booleans become 0/1; blanks NaN)."""
+    p = Path(path)
+    with open(p, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return {}
+    cols: dict[str, np.ndarray] = {}
+    for k in rows[0].keys():
+        vals = []
+        for r in rows:
+            v = (r.get(k) or "").strip()
+            if v.lower() in ("true", "false"):
+                vals.append(1.0 if v.lower() == "true" else 0.0)
+            else:
+                try:
+                    vals.append(float(v))
+                except ValueError:
+                    vals.append(np.nan)
+        cols[k] = np.asarray(vals, np.float64)
+    return cols
+
+
+@dataclass
+class RunRecord:
+    """Everything of a run directory the evaluation needs.
+
+    ``snapshots`` are sorted by remesh index; ``original_*`` are the run's input (normalized, before
+    inflation) from snapshot 0; ``final`` is ``final.ply`` (or ``final.obj``); ``frame`` maps the
+    run's normalized frame to user units (``frame.inverse``) when the snapshots record it.
+    """
+
+    path: Path
+    config: dict
+    summary: dict
+    log: dict[str, np.ndarray]
+    snapshots: list[Snapshot]
+    original_vertices: np.ndarray | None
+    original_faces: np.ndarray | None
+    original_selection: np.ndarray | None
+    final: MeshData | None
+    frame: Normalization | None
+
+    @property
+    def local(self) -> bool:
+        """A local run: the input selection leaves some vertices unselected."""
+        s = self.original_selection
+        return s is not None and not bool(np.asarray(s).all())
+
+
+def _json(p: Path) -> dict:
+    if not p.exists():
+        return {}
+    try:
+        d = json.loads(p.read_text())
+    except ValueError as e:
+        raise RunError(f"{p} is not valid JSON ({e}); the run directory is damaged") from None
+    return d if isinstance(d, dict) else {}
+
+
+def is_run_dir(path: str | Path) -> bool:
+    p = Path(path)
+    return p.is_dir() and any((p / n).exists() for n in ("summary.json", "config.json", "snapshots", "final.ply", "final.obj"))
+
+
+def load_run_dir(path: str | Path) -> RunRecord:
+    """Read a run directory. Raises ``RunError`` when it holds neither snapshots nor a final mesh."""
+    p = Path(path)
+    if not p.is_dir():
+        raise RunError(f"{p} is not a run directory")
+    snaps = []
+    sd = p / "snapshots"
+    if sd.is_dir():
+        for f in sd.glob("rmsh*-epoch*.npz"):
+            m = _SNAP.search(f.name)
+            s = load_snapshot(f)
+            if s.index < 0 and m:
+                s.index = int(m.group(1))
+            if m and s.epoch == 0 and int(m.group(2)) != 0:
+                s.epoch = int(m.group(2))
+            snaps.append(s)
+    snaps.sort(key=lambda s: (s.index, s.epoch))
+    ov = of = osel = None
+    frame = None
+    if snaps:
+        with np.load(snaps[0].path, allow_pickle=False) as z:
+            if "original_verts" in z and "original_faces" in z:
+                ov = np.asarray(z["original_verts"], np.float64)
+                of = np.asarray(z["original_faces"], np.int64)
+                osel = np.asarray(z["original_vsel"], bool) if "original_vsel" in z else np.ones(len(ov), bool)
+            if "radmesh_normalization" in z:
+                frame = frame_from_json(str(z["radmesh_normalization"]))
+    final = None
+    for name in ("final.ply", "final.obj"):
+        if (p / name).exists():
+            final = read_mesh(p / name)
+            break
+    if not snaps and final is None:
+        raise RunError(f"{p} has neither snapshots/ nor final.ply/final.obj: is it a RADmesh run directory?")
+    log = read_log(p / "log.csv") if (p / "log.csv").exists() else {}
+    return RunRecord(p, _json(p / "config.json"), _json(p / "summary.json"), log, snaps, ov, of, osel, final, frame)
+
+
+def find_target_length(summary: dict, config: dict) -> float | None:
+    """The remesher's target edge length (run frame): ``summary['target_length']`` if present, else
+    the first numeric ``target_length``/``target_edge_length`` field anywhere in the config."""
+    keys = ("target_length", "target_edge_length", "remesh_target_length")
+    for k in keys:
+        v = summary.get(k)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0:
+            return float(v)
+
+    def walk(d):
+        if isinstance(d, dict):
+            for k, v in d.items():
+                if k in keys and isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0:
+                    return float(v)
+            for v in d.values():
+                r = walk(v)
+                if r is not None:
+                    return r
+        return None
+
+    return walk(config)
