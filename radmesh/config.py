@@ -633,35 +633,47 @@ class RunConfig(_Section):
         return _build(cls, _PRESET_VALUES[name], "")
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "RunConfig":
-        """Build from a (partial) nested dict. A ``preset`` key of ``"local"``/``"global"`` starts
-        from that preset; otherwise (``"custom"`` or absent) from the class defaults, which equal the
-        local preset's values. Unknown keys raise ConfigError naming them."""
+    def from_dict(cls, data: Mapping[str, Any], *, preset: str | None = None) -> "RunConfig":
+        """Build from a (partial) nested dict.
+
+        The starting values are the preset named by the dict's own ``preset`` key, else the
+        ``preset`` argument, else the class defaults (which equal the local preset's values);
+        ``"custom"`` also starts from the class defaults. Unknown keys raise ConfigError naming them.
+
+        Example
+        -------
+        >>> RunConfig.from_dict({"epochs": 10}, preset="global").optim.lr
+        0.0015
+        """
         if not isinstance(data, Mapping):
             raise ConfigError(f"config must be a table / object, got {type(data).__name__}")
-        name = data.get("preset")
+        if preset is not None and preset not in _PRESET_CHOICES:
+            raise ConfigError(f"preset must be one of {', '.join(map(repr, _PRESET_CHOICES))}, got {preset!r}")
+        name = data.get("preset", preset)
         if name is not None and not isinstance(name, str):
             raise _bad_type("preset", str, name)
-        base: dict[str, Any] = {}
-        if name in _PRESET_VALUES:
-            base = _PRESET_VALUES[name]
-        elif name is not None and name not in _PRESET_CHOICES:
+        if name is not None and name not in _PRESET_CHOICES:
             raise ConfigError(f"preset must be one of {', '.join(map(repr, _PRESET_CHOICES))}, got {name!r}")
+        base: dict[str, Any] = dict(_PRESET_VALUES.get(name, {})) if name is not None else {}
+        if name is not None:
+            base["preset"] = name
         return _build(cls, _deep_merge(base, data), "")
 
     @classmethod
-    def from_json(cls, text: str) -> "RunConfig":
+    def from_json(cls, text: str, *, preset: str | None = None) -> "RunConfig":
         """Build from a JSON string (see :meth:`from_dict`)."""
         try:
             data = json.loads(text)
         except json.JSONDecodeError as e:
             raise ConfigError(f"config JSON is malformed: {e}") from None
-        return cls.from_dict(data)
+        return cls.from_dict(data, preset=preset)
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike[str]) -> "RunConfig":
+    def from_file(cls, path: str | os.PathLike[str], *, preset: str | None = None) -> "RunConfig":
         """Load a ``.toml`` or ``.json`` file (chosen by suffix; other suffixes are tried as JSON
-        then TOML). The file may say ``preset = "local"`` and override any fields."""
+        then TOML). The file may say ``preset = "local"`` and override any fields; a file without a
+        ``preset`` key starts from the ``preset`` argument (None: the local values, see
+        :meth:`from_dict`)."""
         p = Path(path)
         try:
             raw = p.read_bytes()
@@ -679,7 +691,7 @@ class RunConfig(_Section):
             except ConfigError:
                 data = _load_toml(text, p)
         try:
-            return cls.from_dict(data)
+            return cls.from_dict(data, preset=preset)
         except ConfigError as e:
             raise ConfigError(f"{p}: {e}") from None
 

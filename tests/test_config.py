@@ -343,3 +343,18 @@ def test_remesh_multiplier_helper():
     assert r.multiplier(-1) == r.multiplier(0) == pytest.approx(1.7 + 0.4 / 9, abs=1e-15)
     assert RemeshConfig(init_multiplier=2.0).multiplier(0) == 2.0
     assert math.isclose(RunConfig.preset("global").remesh.multiplier(0), 1.4 + 0.4 / 17, abs_tol=1e-15)
+
+
+def test_preset_argument_for_files_without_a_preset_key(tmp_path):
+    p = tmp_path / "partial.toml"
+    p.write_text("epochs = 40\n[deform]\nlam = 5\n")
+    g = RunConfig.from_file(p, preset="global")
+    assert g.preset == "global" and g.epochs == 40 and g.deform.lam == 5.0
+    assert g.optim.lr == 0.0015 and g.deform.scale_clamp.mode == "leaky"
+    loc = RunConfig.from_file(p)
+    assert loc.preset == "local" and loc.optim.lr == 0.00175 and loc.epochs == 40
+    # the file's own preset key wins over the argument
+    p.write_text('preset = "local"\nepochs = 40\n')
+    assert RunConfig.from_file(p, preset="global").optim.lr == 0.00175
+    with pytest.raises(ConfigError, match="preset must be one of"):
+        RunConfig.from_file(p, preset="nope")
