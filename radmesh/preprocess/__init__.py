@@ -1,0 +1,26 @@
+"""Preprocessing before a run's initial remesh (research note §3.3, §4).
+
+- :func:`selection_volume`: hole-closed volume of the selected surface;
+- :func:`inflation_amount` and :func:`inflate`: the initial inflation of the local preset;
+- :func:`remesh_target_length`, :func:`remesh_iterations`, :func:`reference_avglen`,
+  :func:`remesh_index_at`, :func:`remesh_events`: the remesh schedule;
+- :func:`preprocess`: all of the above for one mesh and config;
+- :func:`mean_edge_length`, :func:`area_weighted_normals`: helpers.
+
+Example
+-------
+>>> from radmesh.config import RunConfig
+>>> round(remesh_target_length(RunConfig.preset("local").remesh, -1, 1.0), 4)
+1.7444
+"""
+
+from radmesh.preprocess._ops import area_weighted_normals, mean_edge_length
+from radmesh.preprocess.inflation import inflate, inflation_amount
+from radmesh.preprocess.pipeline import Preprocessed, preprocess
+from radmesh.preprocess.targets import (reference_avglen, remesh_events, remesh_index_at,
+                                        remesh_iterations, remesh_target_length)
+from radmesh.preprocess.volume import selection_volume
+
+__all__ = ["selection_volume", "inflation_amount", "inflate", "remesh_target_length",
+           "remesh_iterations", "reference_avglen", "remesh_index_at", "remesh_events",
+           "preprocess", "Preprocessed", "mean_edge_length", "area_weighted_normals"]
