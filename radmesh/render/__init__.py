@@ -1,0 +1,26 @@
+"""Differentiable rendering with nvdiffrast's contract, on the CPU (numba) or with nvdiffrast.
+
+Primitives: :func:`rasterize`, :func:`interpolate`, :func:`antialias`, :func:`topology_hash`.
+Scene: :func:`sample_cameras`, :func:`orbit_cameras`, :func:`default_lights`,
+:func:`render_views`, :func:`resize_images`, :func:`turntable`.
+
+The CUDA backend is optional: ``pip install git+https://github.com/NVlabs/nvdiffrast.git
+--no-build-isolation`` on a CUDA machine; ``backend="auto"`` then uses it for CUDA tensors.
+"""
+
+from radmesh.render.antialias import antialias
+from radmesh.render.backend import NVDIFFRAST_INSTALL, nvdiffrast_status, resolve_backend
+from radmesh.render.cameras import Cameras, look_at, orbit_cameras, perspective, sample_cameras
+from radmesh.render.interpolate import interpolate
+from radmesh.render.lights import Lights, camera_lights, default_lights
+from radmesh.render.rasterize import rasterize, visibility_cpu
+from radmesh.render.resize import resize_images
+from radmesh.render.shading import render_views, vertex_normals
+from radmesh.render.topology import TopologyHash, topology_hash, tri_fingerprint
+from radmesh.render.turntable import turntable
+
+__all__ = ["Cameras", "Lights", "NVDIFFRAST_INSTALL", "TopologyHash", "antialias",
+           "camera_lights", "default_lights", "interpolate", "look_at", "nvdiffrast_status",
+           "orbit_cameras", "perspective", "rasterize", "render_views", "resize_images",
+           "resolve_backend", "sample_cameras", "topology_hash", "tri_fingerprint", "turntable",
+           "vertex_normals", "visibility_cpu"]

@@ -1,0 +1,94 @@
+"""``antialias``: analytic silhouette antialiasing (Laine et al. 2020) with position gradients.
+
+For every horizontal or vertical neighbour pair of pixels with different triangle ids, the nearer
+triangle (or the only one) is the occluder. If one of its silhouette edges crosses the segment
+between the two pixel centres at distance ``d`` (pixels, measured from the outside pixel), the
+coverage ``alpha = 0.5 - clamp(d, 0, 1)`` blends the pair: the outside pixel gains
+``alpha·(C_occ - C_out)`` when the edge lies in its half, otherwise the occluder's pixel gets
+the same expression (alpha < 0). The position gradient is ``d out/d d`` through the crossing
+point of the edge; it vanishes where the crossing is clamped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from radmesh.errors import RenderError
+from radmesh.render import _kernels as K
+from radmesh.render._validate import check_pos, check_rast, check_tri
+from radmesh.render.backend import resolve_backend
+from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
+
+
+class _AntialiasCPU(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, color, pos, rast_np, tri_np, opp, boost):
+        c = np.ascontiguousarray(color.detach().numpy(), dtype=np.float32)
+        p = pos.detach().contiguous().numpy()
+        out = c.copy()
+        if tri_np.shape[0]:
+            K.aa_forward_kernel(c, rast_np, p, tri_np, opp, out)
+        ctx.c, ctx.p, ctx.rast, ctx.tri, ctx.opp, ctx.boost = c, p, rast_np, tri_np, opp, boost
+        return torch.from_numpy(out)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        g = np.ascontiguousarray(grad_out.detach().numpy(), dtype=np.float32)
+        grad_color = g.copy()
+        grad_pos = np.zeros(ctx.p.shape, dtype=np.float64)
+        if ctx.tri.shape[0]:
+            K.aa_backward_kernel(ctx.c, ctx.rast, ctx.p, ctx.tri, ctx.opp, g, grad_color,
+                                 grad_pos, float(ctx.boost))
+        return (torch.from_numpy(grad_color), torch.from_numpy(grad_pos).to(torch.float32), None,
+                None, None, None)
+
+
+def antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri,
+              topology_hash: TopologyHash | None = None, pos_gradient_boost: float = 1.0, *,
+              backend: str = "auto") -> torch.Tensor:
+    """Antialias silhouettes of ``color`` and give visibility gradients to ``pos``.
+
+    Args:
+        color: (B,H,W,C) float32 image (any C), e.g. shaded colour composited on background.
+        rast: (B,H,W,4) output of :func:`rasterize` for the same ``pos``/``tri``.
+        pos: (B,V,4) float32 clip-space positions.
+        tri: (F,3) triangles (the mesh must be welded: shared vertex indices).
+        topology_hash: :func:`topology_hash` of ``tri``; built here when None. A hash built for
+            other triangles raises :class:`RenderError` (stale after a remesh).
+        pos_gradient_boost: multiplier of the position gradients.
+
+    Returns:
+        (B,H,W,C) antialiased colour; gradients flow to ``color`` and ``pos``.
+
+    Example::
+
+        h = topology_hash(tri)
+        img = antialias(img, rast, pos, tri, topology_hash=h)
+    """
+    check_rast(rast)
+    check_pos(pos)
+    if not isinstance(color, torch.Tensor) or color.ndim != 4 or color.shape[:3] != rast.shape[:3]:
+        raise RenderError(f"color must be (B,H,W,C) matching rast {tuple(rast.shape[:3])}, got "
+                          f"{tuple(color.shape) if isinstance(color, torch.Tensor) else type(color)}")
+    if pos.shape[0] != rast.shape[0]:
+        raise RenderError(f"pos batch {pos.shape[0]} does not match rast batch {rast.shape[0]}")
+    tri_np = check_tri(tri, pos.shape[1])
+    if topology_hash is None:
+        topology_hash = build_topology_hash(tri_np)
+    elif not isinstance(topology_hash, TopologyHash):
+        raise RenderError("topology_hash must come from radmesh.render.topology_hash(tri)")
+    else:
+        topology_hash.check(tri_np)
+    which = resolve_backend(backend, color.device)
+    if which == "nvdiffrast":
+        import nvdiffrast.torch as dr
+        tri_t = torch.as_tensor(tri_np, device=color.device)
+        return dr.antialias(color.contiguous(), rast, pos.contiguous(), tri_t,
+                            topology_hash=topology_hash.nvdiffrast_hash(tri_t),
+                            pos_gradient_boost=pos_gradient_boost)
+    device = color.device
+    rast_np = np.ascontiguousarray(rast.detach().cpu().numpy(), dtype=np.float32)
+    out = _AntialiasCPU.apply(color.float().cpu(), pos.cpu(), rast_np, tri_np,
+                              topology_hash.opposite, float(pos_gradient_boost))
+    return out.to(device) if device.type != "cpu" else out

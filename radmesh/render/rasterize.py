@@ -1,0 +1,95 @@
+"""``rasterize``: nvdiffrast's rasterization contract, on the CPU (numba) or with nvdiffrast."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from radmesh.render import _kernels as K
+from radmesh.render._validate import check_pos, check_resolution, check_tri
+from radmesh.render.backend import nvdiffrast_context, resolve_backend
+
+
+def visibility_cpu(pos: np.ndarray, tri: np.ndarray, H: int, W: int) -> np.ndarray:
+    """Numba z-buffer only: triangle index per pixel, (B,H,W) int32, -1 on background.
+
+    ``pos`` (B,V,4) float32 clip space, ``tri`` (F,3) int32. Row 0 is the bottom row.
+    """
+    B = pos.shape[0]
+    ids = np.full((B, H, W), -1, dtype=np.int32)
+    depth = np.full((B, H, W), np.inf, dtype=np.float64)
+    if tri.shape[0]:
+        K.zbuffer_kernel(np.ascontiguousarray(pos, dtype=np.float32), tri, H, W, ids, depth)
+    return ids
+
+
+class _RasterizeCPU(torch.autograd.Function):
+    """Forward: numba z-buffer, then per-pixel barycentrics. Backward: d(u,v)/d(pos) scatter."""
+
+    @staticmethod
+    def forward(ctx, pos, tri_np, H, W):
+        p = pos.detach().contiguous().numpy()
+        ids = visibility_cpu(p, tri_np, H, W)
+        B = p.shape[0]
+        rast = np.zeros((B, H, W, 4), dtype=np.float32)
+        rast_db = np.zeros((B, H, W, 4), dtype=np.float32)
+        if tri_np.shape[0]:
+            K.rast_from_ids_kernel(p, tri_np, ids, rast, rast_db)
+        ctx.save_for_backward(pos)
+        ctx.tri = tri_np
+        ctx.ids = ids
+        rast_db_t = torch.from_numpy(rast_db)
+        ctx.mark_non_differentiable(rast_db_t)
+        return torch.from_numpy(rast), rast_db_t
+
+    @staticmethod
+    def backward(ctx, grad_rast, grad_db):
+        (pos,) = ctx.saved_tensors
+        grad_pos = np.zeros(tuple(pos.shape), dtype=np.float64)
+        if grad_rast is not None and ctx.tri.shape[0]:
+            guv = np.ascontiguousarray(grad_rast[..., :2].detach().numpy(), dtype=np.float32)
+            K.rast_backward_kernel(pos.detach().contiguous().numpy(), ctx.tri, ctx.ids, guv,
+                                   grad_pos)
+        return torch.from_numpy(grad_pos).to(torch.float32), None, None, None
+
+
+def rasterize(pos: torch.Tensor, tri, resolution=(512, 512), *, backend: str = "auto",
+              grad_db: bool = True):
+    """Rasterize triangles, nvdiffrast-style.
+
+    Args:
+        pos: (B,V,4) float32 clip-space positions (instanced mode).
+        tri: (F,3) triangles, int32 tensor/array (any integer dtype is accepted on the CPU).
+        resolution: (H, W) or an int.
+        backend: ``"auto"`` | ``"cpu"`` | ``"nvdiffrast"`` (see :mod:`radmesh.render.backend`).
+        grad_db: nvdiffrast only: whether gradients flow through ``rast_db``.
+
+    Returns:
+        ``rast`` (B,H,W,4) float32 = (u, v, z/w, triangle_id + 1), all zeros on background, row 0
+        at the bottom (NDC y = -1); pixel centres are sampled, the nearest z/w wins, no culling.
+        Gradients reach ``pos`` through u and v only (interior derivative, id and pixel fixed).
+        ``rast_db`` (B,H,W,4) = (du/dX, du/dY, dv/dX, dv/dY) in pixels; on the CPU backend it
+        carries no gradient.
+
+    Triangles with a vertex at w <= 0 (behind the eye) are skipped on the CPU (no near-plane
+    clipping), which is fine for object-centred cameras.
+
+    Example::
+
+        rast, _ = rasterize(pos, tri, (256, 256))
+        mask = rast[..., 3] > 0
+    """
+    check_pos(pos)
+    H, W = check_resolution(resolution)
+    which = resolve_backend(backend, pos.device)
+    if which == "nvdiffrast":
+        import nvdiffrast.torch as dr
+        tri_t = torch.as_tensor(check_tri(tri, pos.shape[1]), device=pos.device)
+        return dr.rasterize(nvdiffrast_context(pos.device), pos.contiguous(), tri_t, (H, W),
+                            grad_db=grad_db)
+    tri_np = check_tri(tri, pos.shape[1])
+    device = pos.device
+    rast, rast_db = _RasterizeCPU.apply(pos.cpu(), tri_np, H, W)
+    if device.type != "cpu":
+        rast, rast_db = rast.to(device), rast_db.to(device)
+    return rast, rast_db

@@ -1,0 +1,89 @@
+"""``turntable``: a non-differentiable grid of orbit views, for evaluation and the viewer."""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from radmesh.errors import RenderError
+from radmesh.render.cameras import orbit_cameras
+from radmesh.render.lights import camera_lights
+from radmesh.render.shading import _as_vertices, render_mesh
+
+
+def turntable(vertices, faces, path=None, *, n: int = 8, elevation: float = 20.0,
+              resolution: int = 256, colors=None, columns: int | None = None,
+              distance: float = 2.5, fov: float = 50.0, light_power: float = math.pi,
+              background=1.0, backend: str = "auto") -> np.ndarray:
+    """Render ``n`` views at evenly spaced azimuths around the mesh and tile them in a grid.
+
+    The mesh is framed by its bounding box: cameras orbit the box centre at ``distance`` times
+    the half of its largest extent. Lights sit at the cameras.
+
+    Args:
+        vertices: (V,3), faces: (F,3) any integer type.
+        path: if given, the grid is written there as a PNG (atomically).
+        n: number of views; elevation: degrees; resolution: per-view size in pixels.
+        colors: optional per-vertex RGB in [0,1] (V,3) (e.g. a selection highlight); else gray.
+        columns: grid columns (default min(n, 4)).
+        light_power: headlight power (π shows albedo at normal incidence).
+
+    Returns:
+        (rows·resolution, columns·resolution, 3) uint8 image.
+
+    Example: ``turntable(V, F, "renders/turntable.png", colors=highlight)``.
+    """
+    if not isinstance(n, (int, np.integer)) or n <= 0:
+        raise RenderError(f"n must be a positive int, got {n!r}")
+    V = _as_vertices(vertices).detach()
+    if V.shape[0]:
+        lo, hi = V.min(0).values, V.max(0).values
+        center = ((lo + hi) / 2).numpy()
+        half = max(float((hi - lo).max()) / 2, 1e-6)
+    else:
+        center, half = np.zeros(3), 1.0
+    az = 90.0 + np.arange(n) * 360.0 / n  # first view from +z (front, +x to the right)
+    cams = orbit_cameras(elevation, az, distance * half, fov, target=center)
+    col = None
+    if colors is not None:
+        col = np.asarray(colors, dtype=np.float32)
+        if col.shape != (V.shape[0], 3):
+            raise RenderError(f"colors must be (V,3) RGB, got {col.shape}")
+        if col.max(initial=0) > 1.0:
+            col = col / 255.0
+    with torch.no_grad():
+        img, _ = render_mesh(V, faces, cams, camera_lights(cams, power=light_power),
+                             resolution=resolution, background=background, colors=col,
+                             backend=backend)
+    views = (img.clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
+    cols = min(n, 4) if columns is None else max(1, int(columns))
+    rows = math.ceil(n / cols)
+    bgv = np.asarray(np.broadcast_to(np.asarray(background, dtype=np.float64), (3,)) * 255 + 0.5,
+                     dtype=np.uint8)
+    grid = np.empty((rows * resolution, cols * resolution, 3), dtype=np.uint8)
+    grid[:] = bgv
+    for i, v in enumerate(views):
+        r, c = divmod(i, cols)
+        grid[r * resolution:(r + 1) * resolution, c * resolution:(c + 1) * resolution] = v
+    if path is not None:
+        _write_png(Path(path), grid)
+    return grid
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    from PIL import Image
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            Image.fromarray(image).save(fh, format="PNG")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
