@@ -29,6 +29,7 @@ import dataclasses
 import difflib
 import json
 import math
+import numbers
 import os
 import re
 import tempfile
@@ -97,13 +98,15 @@ def _coerce(value: Any, tp: Any, path: str) -> Any:
     if tp is bool:
         if isinstance(value, bool):
             return value
+        if getattr(getattr(value, "dtype", None), "kind", None) == "b" and getattr(value, "ndim", 1) == 0:
+            return bool(value)  # numpy bool scalar
         raise _bad_type(path, tp, value)
     if tp is int:
-        if isinstance(value, int) and not isinstance(value, bool):
+        if isinstance(value, numbers.Integral) and not isinstance(value, bool):
             return int(value)
         raise _bad_type(path, tp, value)
     if tp is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if isinstance(value, numbers.Real) and not isinstance(value, bool):
             v = float(value)
             if not math.isfinite(v):
                 raise ConfigError(f"{path} must be a finite number, got {value!r}")
@@ -704,7 +707,8 @@ class RunConfig(_Section):
         ``{"mode": "leaky"}``), falling back to the plain string; a string-typed field keeps the
         raw text whenever the literal is not a string (``guidance.prompt=123`` → ``"123"``). A
         mapping ``{"deform.lam": 6}`` takes Python values as they are. Setting a section to an
-        object merges it into that section.
+        object merges it into that section. ``preset`` is only a label here: overriding it does
+        not load that preset's values (use ``RunConfig.preset(name).with_overrides(...)``).
         """
         data = self.to_dict()
         items: list[tuple[str, Any, bool]] = []
@@ -813,6 +817,33 @@ class RunConfig(_Section):
         """Shortcut for ``cfg.optim.lr_at(epoch)``."""
         return self.optim.lr_at(epoch)
 
+    @staticmethod
+    def field_names() -> list[str]:
+        """Every dotted leaf field name (``"epochs"``, ``"deform.scale_clamp.k"``, ...), for help texts."""
+        return _all_leaf_paths(RunConfig)
+
+    def changed_fields(self) -> dict[str, Any]:
+        """The dotted fields whose value differs from this config's preset (the class defaults for
+        ``"custom"``), with their values as in :meth:`to_dict`.
+
+        Example
+        -------
+        >>> RunConfig.preset("global").with_overrides(["deform.lam=6"]).changed_fields()
+        {'deform.lam': 6.0}
+        """
+        base = RunConfig.from_dict({"preset": self.preset}).to_dict()
+        out: dict[str, Any] = {}
+
+        def walk(a: Mapping[str, Any], b: Mapping[str, Any], prefix: str) -> None:
+            for k, v in a.items():
+                if isinstance(v, dict):
+                    walk(v, b[k], f"{prefix}{k}.")
+                elif v != b[k]:
+                    out[f"{prefix}{k}"] = v
+
+        walk(self.to_dict(), base, "")
+        return out
+
 
 RunConfig.preset = _PresetAccessor()  # type: ignore[assignment]
 
@@ -857,10 +888,27 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, (int, float)):
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)
+        return _toml_string(v)
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"internal: cannot write {v!r} to TOML")  # pragma: no cover
+
+
+_TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f",
+                 "\r": "\\r"}
+
+
+def _toml_string(v: str) -> str:
+    """A TOML basic string: quotes, backslashes and control characters (incl. DEL) escaped."""
+    out = []
+    for ch in v:
+        if ch in _TOML_ESCAPES:
+            out.append(_TOML_ESCAPES[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
 
 
 def _dump_toml(d: Mapping[str, Any], prefix: str = "") -> str:

@@ -358,3 +358,39 @@ def test_preset_argument_for_files_without_a_preset_key(tmp_path):
     assert RunConfig.from_file(p, preset="global").optim.lr == 0.00175
     with pytest.raises(ConfigError, match="preset must be one of"):
         RunConfig.from_file(p, preset="nope")
+
+
+def test_field_names_and_changed_fields():
+    names = RunConfig.field_names()
+    assert len(names) == len(set(names)) == 4 + 6 + 2 + 5 + 10 + 9 + 9 + 17
+    assert "deform.scale_clamp.k" in names and "guidance.silhouette_weight" in names
+    for n in names:  # every listed name is overridable with its own current value
+        c = RunConfig.preset("local")
+        node = c
+        for part in n.split("."):
+            node = getattr(node, part)
+        assert c.with_overrides({n: node}) == c
+    c = RunConfig.preset("local").with_overrides(["deform.lam=6", "render.fov=[60,70]", "epochs=60"])
+    assert c.changed_fields() == {"deform.lam": 6.0, "render.fov": [60.0, 70.0], "epochs": 60}
+    assert RunConfig.preset("global").changed_fields() == {}
+    assert RunConfig.from_dict({"preset": "custom", "seed": 4}).changed_fields() == {"seed": 4}
+
+
+@settings(max_examples=60, deadline=None)
+@given(prompt=st.text(max_size=40), neg=st.text(alphabet=st.characters(max_codepoint=0x9F), max_size=20))
+def test_toml_text_round_trip_property(prompt, neg):
+    c = RunConfig.preset("global").with_overrides({"guidance.prompt": prompt, "guidance.negative_prompt": neg})
+    back = RunConfig.from_dict(tomllib.loads(c.to_toml()))
+    assert back == c and back.guidance.prompt == prompt and back.guidance.negative_prompt == neg
+
+
+def test_numpy_scalars_are_accepted():
+    np = pytest.importorskip("numpy")
+    c = RunConfig.preset("local").with_overrides({"epochs": np.int64(12), "deform.lam": np.float32(6.5),
+                                                  "remesh.smooth": np.bool_(False)})
+    assert c.epochs == 12 and type(c.epochs) is int
+    assert c.deform.lam == 6.5 and type(c.deform.lam) is float
+    assert c.remesh.smooth is False
+    assert RunConfig.from_json(c.to_json()) == c
+    with pytest.raises(ConfigError, match="remesh.smooth must be true or false"):
+        RunConfig.preset("local").with_overrides({"remesh.smooth": np.int64(1)})

@@ -341,3 +341,36 @@ def test_preprocess_global_and_empty():
     assert pre.volume == pytest.approx(trimesh.Trimesh(V, F, process=False).volume, rel=1e-12)
     with pytest.raises(SelectionError, match="the selection is empty"):
         preprocess(V, F, np.zeros(len(V), bool), RunConfig.preset("local"))
+
+
+# ------------------------------------------------------------------ properties
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+_ICO3 = _icosphere(3)
+
+
+@settings(max_examples=25, deadline=None)
+@given(h=st.floats(-0.9, 0.9), seed=st.integers(0, 10_000),
+       shift=st.tuples(*[st.floats(-10, 10)] * 3), scale=st.floats(0.1, 5.0))
+def test_volume_is_rigid_invariant_and_scales_cubically(h, seed, shift, scale):
+    V, F = _ICO3
+    sel = V[:, 1] > h
+    base = selection_volume(V, F, sel)
+    R = Rotation.random(random_state=seed).as_matrix()
+    moved = selection_volume(scale * V @ R.T + np.asarray(shift), F, sel)
+    assert moved == pytest.approx(base * scale ** 3, rel=1e-9, abs=1e-12)
+    # the closed cap never exceeds the sphere's polyhedral volume
+    assert 0.0 <= base <= selection_volume(V, F) * (1 + 1e-12)
+
+
+def test_inflate_and_volume_accept_tensors():
+    torch = pytest.importorskip("torch")
+    V, F = _icosphere(2)
+    sel = V[:, 1] > 0.2
+    Vt = torch.tensor(V, dtype=torch.float64, requires_grad=True)
+    out = inflate(Vt, torch.from_numpy(F), torch.from_numpy(sel), 0.1)
+    assert isinstance(out, np.ndarray) and out.dtype == np.float64
+    assert out.tobytes() == inflate(V, F, sel, 0.1).tobytes()
+    assert selection_volume(Vt, torch.from_numpy(F), torch.from_numpy(sel)) == selection_volume(V, F, sel)
