@@ -62,7 +62,10 @@ class CSDConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not (v >= 0):
                 raise ConfigError(f"guidance option {name!r} must be a number >= 0, got {v!r}")
-        Schedule.parse(self.stage2_schedule)
+        try:
+            Schedule.parse(self.stage2_schedule)
+        except ConfigError as e:
+            raise ConfigError(f"guidance option 'stage2_schedule': {e}") from None
         step_range(self.t_range, 1000)
         check_grad_clip(self.grad_clip)
         if self.resize_to is not None and (not isinstance(self.resize_to, int) or self.resize_to < 8):
