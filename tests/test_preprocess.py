@@ -374,3 +374,23 @@ def test_inflate_and_volume_accept_tensors():
     assert isinstance(out, np.ndarray) and out.dtype == np.float64
     assert out.tobytes() == inflate(V, F, sel, 0.1).tobytes()
     assert selection_volume(Vt, torch.from_numpy(F), torch.from_numpy(sel)) == selection_volume(V, F, sel)
+
+
+def test_volume_pinched_boundary_closes():
+    """Two holes touching at one vertex give that vertex two outgoing boundary edges."""
+    n = 9
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    V = np.stack([i.ravel(), j.ravel(), np.zeros(n * n)], axis=1).astype(np.float64)
+    idx = lambda a, b: a * n + b  # noqa: E731
+    F = np.asarray([f for a in range(n - 1) for b in range(n - 1)
+                    for f in ([idx(a, b), idx(a + 1, b), idx(a + 1, b + 1)],
+                              [idx(a, b), idx(a + 1, b + 1), idx(a, b + 1)])], dtype=np.int64)
+    sel = np.ones(len(V), bool)
+    sel[[idx(3, 4), idx(5, 4)]] = False  # their one-ring holes share vertex (4, 4)
+    assert selection_volume(V, F, sel) == pytest.approx(0.0, abs=1e-12)  # flat: closes to 0
+    # lifted onto a paraboloid the patch closes to a finite positive volume
+    P = V.copy()
+    P[:, 2] = 0.05 * ((V[:, 0] - 4) ** 2 + (V[:, 1] - 4) ** 2)
+    vol = selection_volume(P, F, sel)
+    full = selection_volume(P, F)
+    assert math.isfinite(vol) and 0.0 < vol < full * 1.01
