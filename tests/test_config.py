@@ -394,3 +394,13 @@ def test_numpy_scalars_are_accepted():
     assert RunConfig.from_json(c.to_json()) == c
     with pytest.raises(ConfigError, match="remesh.smooth must be true or false"):
         RunConfig.preset("local").with_overrides({"remesh.smooth": np.int64(1)})
+
+
+def test_pickle_hash_and_replace():
+    import pickle
+
+    c = RunConfig.preset("global")
+    assert pickle.loads(pickle.dumps(c)) == c and hash(c) == hash(RunConfig.preset("global"))
+    assert dataclasses.replace(c, epochs=3).epochs == 3
+    with pytest.raises(ConfigError, match="epochs must be >= 1"):
+        dataclasses.replace(c, epochs=0)
