@@ -35,10 +35,11 @@ def _snapshot(path, k, epoch, V, F, sel, V0, F0, s0, norm):
         original_verts=V0, original_faces=F0, new2old_fi=np.full(len(F), -1), original_vsel=s0,
         deformed_vsel=sel, original_geometry_xyz_for_current_triangles=V, deform_by_csd_cfg=np.array("{}"),
         dataset_cfg=np.array("{}"), radmesh_remesh_index=np.array(k), radmesh_epoch=np.array(epoch),
-        radmesh_normalization=np.array(json.dumps(norm.to_dict())))
+        radmesh_normalization=np.array(json.dumps(norm.to_dict())), radmesh_avglen=np.float64(0.2),
+        radmesh_avglen_post_init=np.float64(0.15))
 
 
-def make_run(d, *, drift: float = 0.0, prompt="a sphere with a bump", target=None, local=True):
+def make_run(d, *, drift: float = 0.0, prompt="a sphere with a bump", target=None, local=True, config=None):
     """A 3-snapshot local run on an icosphere: the cap (y > 0.5) is inflated, remeshed and pushed."""
     d.mkdir(parents=True)
     (d / "snapshots").mkdir()
@@ -64,7 +65,7 @@ def make_run(d, *, drift: float = 0.0, prompt="a sphere with a bump", target=Non
         f = len(F1) if e >= 5 else len(F0)
         rows.append(f"{e},{1.0 / e},{0.5 / e},{len(F2) if e == 10 else f},0,0.1,{str(e in (5, 10)).lower()},0.002")
     (d / "log.csv").write_text("\n".join(rows) + "\n")
-    (d / "config.json").write_text(json.dumps({"remesh": {"target_length": 0.08}, "seed": 0}))
+    (d / "config.json").write_text(config or json.dumps({"remesh": {"target_length": 0.08}, "seed": 0}))
     summary = {"fq_mean": 0.0, "faces": int(len(F2)), "vertices": int(len(Vf)), "epochs": 10, "seconds": 1.0,
                "guidance": "target" if target else "csd", "prompt": prompt, "target": str(target) if target else None,
                "input": "ico.obj", "local": local}
@@ -192,3 +193,16 @@ def test_mesh_file_evaluation(tmp_path, tiny_scorer):
     assert res["faces"] == 12 and res["vertices"] == 8 and res["genus"] == 0
     assert res["fq_mean"] == pytest.approx(np.sqrt(3) / 2)  # all right isoceles triangles
     assert _nonblank(tmp_path / "box.eval" / "turntable.png") and -100 <= res["clip_score"] <= 100
+
+
+def test_target_length_derived_from_the_runs_config(tmp_path):
+    from radmesh.config import RunConfig
+    from radmesh.preprocess import reference_avglen, remesh_target_length
+
+    cfg = RunConfig.preset("local")
+    d, *_ = make_run(tmp_path / "run", config=cfg.to_json())
+    res = evaluate_run(d, pictures=False)
+    avg = reference_avglen(cfg.remesh, original=0.2, post_init_remesh=0.15, latest=0.3)
+    assert res["edges"]["target_length"] == pytest.approx(remesh_target_length(cfg.remesh, 2, avg), abs=1e-12)
+    assert res["edges_selected"]["edge_mean_rel"] == pytest.approx(
+        res["edges_selected"]["edge_mean"] / res["edges"]["target_length"])

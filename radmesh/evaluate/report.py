@@ -117,7 +117,7 @@ def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=No
     out = Path(out_dir) if out_dir is not None else rec.path / "eval"
     s = rec.summary
     prompt = prompt if prompt is not None else (s.get("prompt") or None)
-    target_len = find_target_length(s, rec.config)
+    target_len = find_target_length(s, rec.config, rec)
     if rec.final is not None:
         Vf, final_frame = _final_in_run_frame(rec)
         Ff = rec.final.faces

@@ -107,6 +107,8 @@ class RunRecord:
     original_selection: np.ndarray | None
     final: MeshData | None
     frame: Normalization | None
+    avglen: float | None = None
+    avglen_post_init: float | None = None
 
     @property
     def local(self) -> bool:
@@ -157,6 +159,11 @@ def load_run_dir(path: str | Path) -> RunRecord:
                 osel = np.asarray(z["original_vsel"], bool) if "original_vsel" in z else np.ones(len(ov), bool)
             if "radmesh_normalization" in z:
                 frame = frame_from_json(str(z["radmesh_normalization"]))
+        with np.load(snaps[-1].path, allow_pickle=False) as z:
+            avg = float(z["radmesh_avglen"]) if "radmesh_avglen" in z else None
+            avg_post = float(z["radmesh_avglen_post_init"]) if "radmesh_avglen_post_init" in z else None
+    else:
+        avg = avg_post = None
     final = None
     for name in ("final.ply", "final.obj"):
         if (p / name).exists():
@@ -165,12 +172,18 @@ def load_run_dir(path: str | Path) -> RunRecord:
     if not snaps and final is None:
         raise RunError(f"{p} has neither snapshots/ nor final.ply/final.obj: is it a RADmesh run directory?")
     log = read_log(p / "log.csv") if (p / "log.csv").exists() else {}
-    return RunRecord(p, _json(p / "config.json"), _json(p / "summary.json"), log, snaps, ov, of, osel, final, frame)
+    return RunRecord(p, _json(p / "config.json"), _json(p / "summary.json"), log, snaps, ov, of, osel, final, frame,
+                     avg, avg_post)
 
 
-def find_target_length(summary: dict, config: dict) -> float | None:
-    """The remesher's target edge length (run frame): ``summary['target_length']`` if present, else
-    the first numeric ``target_length``/``target_edge_length`` field anywhere in the config."""
+def find_target_length(summary: dict, config: dict, record: "RunRecord | None" = None) -> float | None:
+    """The remesher's target edge length (run frame) of the last remesh.
+
+    In order: ``summary['target_length']``; a numeric ``target_length``/``target_edge_length``
+    field anywhere in the config; else, for a run directory (``record``), the run's own rule:
+    ``radmesh.preprocess.remesh_target_length(config.remesh, last_index, avglen)`` with the
+    ``radmesh_avglen*`` values stored in the snapshots. None when none of these is available.
+    """
     keys = ("target_length", "target_edge_length", "remesh_target_length")
     for k in keys:
         v = summary.get(k)
@@ -188,4 +201,22 @@ def find_target_length(summary: dict, config: dict) -> float | None:
                     return r
         return None
 
-    return walk(config)
+    found = walk(config)
+    if found is not None or record is None or not record.snapshots or record.avglen is None or not config:
+        return found
+    return _derived_target_length(config, record)
+
+
+def _derived_target_length(config: dict, record: "RunRecord") -> float | None:
+    try:
+        from radmesh.config import RunConfig
+        from radmesh.mesh import mean_edge_length
+        from radmesh.preprocess import reference_avglen, remesh_target_length
+
+        cfg = RunConfig.from_dict(config).remesh
+        snaps = record.snapshots
+        latest = float(mean_edge_length(snaps[-2].vertices, snaps[-2].faces)) if len(snaps) > 1 else None
+        avg = reference_avglen(cfg, original=record.avglen, post_init_remesh=record.avglen_post_init, latest=latest)
+        return float(remesh_target_length(cfg, max(snaps[-1].index, 0), avg))
+    except (ImportError, ValueError, KeyError, TypeError, AttributeError):  # ConfigError is a ValueError
+        return None
