@@ -103,6 +103,7 @@ class TargetGuidance(Guidance):
     def _sync(self) -> None:
         self._V = torch.as_tensor(self.vertices, dtype=torch.float32, device=self.device)
         self._F = torch.as_tensor(self.faces.astype(np.int32), device=self.device)
+        self._topology = None  # the reference's faces never change: its AA topology hash is built once
 
     def attach(self, normalization: Any) -> None:
         """Put the reference into the run's normalized frame (idempotent: always from the source)."""
@@ -114,7 +115,12 @@ class TargetGuidance(Guidance):
         """The reference render ``(B,3,H,W)`` and its alpha, for ``cameras`` and ``lights``."""
         from radmesh.render import render_views
 
-        kw: dict[str, Any] = dict(resolution=resolution, background=self.background, return_alpha=True)
+        if self._topology is None:
+            from radmesh.render import topology_hash
+
+            self._topology = topology_hash(self._F)
+        kw: dict[str, Any] = dict(resolution=resolution, background=self.background, return_alpha=True,
+                                  topology_hash=self._topology)
         if self.backend is not None:
             kw["backend"] = self.backend
         return render_views(self._V, self._F, cameras, lights, **kw)
