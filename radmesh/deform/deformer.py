@@ -1,0 +1,294 @@
+"""The differentiable deformer: q (V,6) → deformed vertices (V,3) by one Procrustes local step
+and one pinned, prefactored ARAP global solve (research note §2)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import igl
+import numpy as np
+import scipy.sparse as sp
+import torch
+from scipy.sparse.csgraph import connected_components as _cc
+
+from radmesh.deform.procrustes import procrustes_rotations, procrustes_svd
+from radmesh.deform.rhs import RHSAssemble
+from radmesh.deform.scale_clamp import ScaleClamp
+from radmesh.deform.solver import SPDSolver, SymmetricSolve
+from radmesh.errors import ConfigError, MeshError, SelectionError
+from radmesh.mesh._arrays import as_faces, as_vertices, format_indices
+
+ROTATIONS = ("official", "textbook")
+REST_TOL = 1e-6
+
+
+def _as_selection(selection: Any, n: int) -> np.ndarray:
+    if selection is None:
+        return np.ones(n, dtype=bool)
+    if isinstance(selection, torch.Tensor):
+        selection = selection.detach().cpu().numpy()
+    s = np.asarray(selection)
+    if s.shape != (n,):
+        raise SelectionError(f"selection must be a bool mask of shape ({n},), got shape {s.shape}")
+    if s.dtype != bool:
+        if not np.all((s == 0) | (s == 1)):
+            raise SelectionError("selection must be a bool mask (or 0/1 values)")
+        s = s.astype(bool)
+    return s.copy()
+
+
+class Deformer:
+    """Builds the per-base-mesh operators once; ``deformer(q)`` is then cheap and differentiable.
+
+    The quantity q (V,6) holds a target direction (columns 0..2, normalised inside) and a
+    per-world-axis scale (3..5). Per selected vertex i: R_i = Procrustes rotation from the rest
+    spokes-and-rims covariance plus the normal term λ·A_i·n_i·t_iᵀ; M_i = diag(clamp(s_i))·R_i;
+    unselected vertices have M = I. The global step solves L·x = b(M) (spokes-and-rims RHS with
+    face-averaged M, cot weights) with every unselected vertex hard-pinned (rows/columns removed)
+    and one pinned vertex (the lowest index) per component that would otherwise be free. No
+    recentring. Internally float64; the output has ``dtype``.
+
+    Parameters
+    ----------
+    vertices : (V,3) float array or tensor, the base (source) mesh.
+    faces : (F,3) int array or tensor.
+    selection : (V,) bool mask (True = deformable), or None for the whole mesh.
+    lam : float, the normal-term weight λ (8 in the paper).
+    scale_clamp : ScaleClamp (default: the local preset).
+    rotation : ``"official"`` (negative weights, U·diag(−1,−1,1)·Vᵀ, no reflection fix; vertices
+        whose rest rotation is not I use the axis–angle rotation) or ``"textbook"``.
+    device : torch device for inputs/outputs ("cpu", "cuda", ...).
+    dtype : output dtype (float32 default; float64 for gradcheck).
+    solver : ``"auto"`` | ``"cholespy"`` | ``"scipy"``.
+
+    Attributes
+    ----------
+    base_vertices : (V,3) tensor (dtype, device); selection, pinned, free : (V,) bool numpy;
+    rest_normals : (V,3) tensor; rest_guarded : (V,) bool numpy (axis–angle at rest);
+    solver_backend : str; n_components : int.
+
+    Raises
+    ------
+    MeshError for degenerate faces or edges shared by more than two faces (indices listed);
+    SelectionError for a malformed selection; ConfigError for bad parameters.
+
+    Example
+    -------
+    >>> d = Deformer(V, F, sel)                       # doctest: +SKIP
+    >>> q = d.initial_quantity().requires_grad_()     # doctest: +SKIP
+    >>> X = d(q); X.sum().backward()                  # doctest: +SKIP
+    """
+
+    def __init__(self, vertices, faces, selection=None, *, lam: float = 8.0,
+                 scale_clamp: ScaleClamp | None = None, rotation: str = "official",
+                 device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32,
+                 solver: str = "auto") -> None:
+        if rotation not in ROTATIONS:
+            raise ConfigError(f"rotation must be one of {ROTATIONS}, got {rotation!r}")
+        if not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam <= 0:
+            raise ConfigError(f"lam must be a positive finite number, got {lam!r}")
+        if dtype not in (torch.float32, torch.float64):
+            raise ConfigError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
+        self.scale_clamp = ScaleClamp() if scale_clamp is None else ScaleClamp.from_config(scale_clamp)
+        self.rotation = rotation
+        self.lam = float(lam)
+        self.device = torch.device(device)
+        self.dtype = dtype
+        V = as_vertices(vertices, "vertices")
+        F = as_faces(faces, len(V), "faces")
+        n, m = len(V), len(F)
+        if m == 0:
+            raise MeshError("cannot build a deformer for a mesh without faces")
+        self.n_vertices, self.n_faces = n, m
+        sel = _as_selection(selection, n)
+
+        # ---- per-face geometry: edge k is opposite corner k ----
+        i0, i1, i2 = F[:, 0], F[:, 1], F[:, 2]
+        v0, v1, v2 = V[i0], V[i1], V[i2]
+        d = np.stack([v2 - v1, v0 - v2, v1 - v0], axis=1)           # (m,3,3) edge vectors
+        l2 = (d * d).sum(-1)
+        cr = np.cross(d[:, 2], -d[:, 1])                               # (v1-v0) x (v2-v0)
+        area = 0.5 * np.sqrt((cr * cr).sum(-1))
+        diag2 = float(((V.max(0) - V.min(0)) ** 2).sum())
+        bad = np.flatnonzero(area <= 1e-12 * diag2)
+        if len(bad):
+            raise MeshError(f"{len(bad)} degenerate (zero-area) face(s): {format_indices(bad)}; "
+                            f"remove or remesh them before deforming")
+        # cot of the angle at corner k (opposite edge k) = (l_a² + l_b² − l_k²) / (4A)
+        cot = (l2.sum(1, keepdims=True) - 2.0 * l2) / (4.0 * area[:, None])
+        # ---- unique edges, full cot weights ω = cot α + cot β, faces per edge ----
+        ea = F[:, [1, 2, 0]].reshape(-1)
+        eb = F[:, [2, 0, 1]].reshape(-1)
+        key = np.minimum(ea, eb) * n + np.maximum(ea, eb)
+        ukey, inv, nf = np.unique(key, return_inverse=True, return_counts=True)
+        inv = inv.reshape(-1)
+        if nf.max() > 2:
+            e = ukey[nf > 2]
+            shown = ", ".join(f"({a}, {b})" for a, b in zip((e // n)[:20], (e % n)[:20]))
+            raise MeshError(f"non-manifold mesh: {len(e)} edge(s) are shared by more than two "
+                            f"faces: {shown}")
+        omega = np.bincount(inv, weights=cot.reshape(-1), minlength=len(ukey))
+        ua, ub = ukey // n, ukey % n
+        omega_he = omega[inv].reshape(m, 3)
+        kappa = (omega_he / nf[inv].reshape(m, 3)) / 3.0
+
+        # ---- pins: unselected + unreferenced + one per otherwise free component ----
+        referenced = np.zeros(n, dtype=bool)
+        referenced[F.reshape(-1)] = True
+        pinned = ~sel | ~referenced
+        adj = sp.coo_matrix((np.ones(len(ua), dtype=np.int8), (ua, ub)), shape=(n, n))
+        ncomp, labels = _cc(adj.tocsr(), directed=False)
+        has_pin = np.zeros(ncomp, dtype=bool)
+        has_pin[labels[pinned]] = True
+        if not has_pin.all():
+            first = np.full(ncomp, n, dtype=np.int64)
+            np.minimum.at(first, labels, np.arange(n))
+            pinned[first[~has_pin]] = True
+        free = ~pinned
+        self.n_components = int(ncomp)
+        self.selection = sel
+        self.pinned = pinned
+        self.free = free
+        free_idx = np.flatnonzero(free)
+        fmap = np.full(n, -1, dtype=np.int64)
+        fmap[free_idx] = np.arange(len(free_idx))
+        nfree = len(free_idx)
+
+        # ---- L_ff (positive definite after pinning) ----
+        self._solver = None
+        if nfree:
+            diag = np.bincount(ua, weights=omega, minlength=n) + np.bincount(ub, weights=omega,
+                                                                             minlength=n)
+            keep = free[ua] & free[ub]
+            ra, rb, w = fmap[ua[keep]], fmap[ub[keep]], -omega[keep]
+            rows = np.concatenate([ra, rb, np.arange(nfree)])
+            cols = np.concatenate([rb, ra, np.arange(nfree)])
+            vals = np.concatenate([w, w, diag[free_idx]])
+            Lff = sp.csr_matrix((vals, (rows, cols)), shape=(nfree, nfree))
+            self._solver = SPDSolver(Lff, self.device, solver)
+        self.solver_backend = None if self._solver is None else self._solver.backend
+
+        # ---- normals, Voronoi areas ----
+        inc = sp.csr_matrix((np.ones(3 * m), (F.reshape(-1), np.repeat(np.arange(m), 3))),
+                            shape=(n, m))                            # vertex-face incidence
+        Nrm = inc @ cr
+        nn = np.linalg.norm(Nrm, axis=1, keepdims=True)
+        has_normal = nn[:, 0] > 0
+        Nrm = np.where(has_normal[:, None], Nrm / np.where(nn > 0, nn, 1.0), [0.0, 1.0, 0.0])
+        active = sel & referenced & has_normal
+        act_idx = np.flatnonzero(active)
+        amap = np.full(n + 1, len(act_idx), dtype=np.int64)            # pad index → ΔM = 0
+        amap[act_idx] = np.arange(len(act_idx))
+        self.active = active
+        self._n_active = len(act_idx)
+
+        f64 = dict(dtype=torch.float64, device=self.device)
+        self._base64 = torch.as_tensor(V, **f64)
+        self.base_vertices = self._base64.to(dtype)
+        self.faces = torch.as_tensor(F, device=self.device)
+        self.rest_normals = torch.as_tensor(Nrm, **f64).to(dtype)
+        self._free_idx_t = torch.as_tensor(free_idx, device=self.device)
+        self._act_idx_t = torch.as_tensor(act_idx, device=self.device)
+        self._vfree = self._base64[self._free_idx_t]
+
+        # ---- local step constants for the active vertices ----
+        if len(act_idx):
+            Amass = np.asarray(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal())
+            sign = -1.0 if rotation == "official" else 1.0
+            Gf = np.matmul((d * omega_he[:, :, None]).transpose(0, 2, 1), d)   # Σ_k ω_k d_k d_kᵀ
+            E = sign * (inc[act_idx] @ Gf.reshape(m, 9)).reshape(-1, 3, 3)
+            c = self.lam * Amass[act_idx, None] * Nrm[act_idx]
+            self._E = torch.as_tensor(E, dtype=torch.float64)           # CPU copy for numba
+            self._c = torch.as_tensor(c, dtype=torch.float64)
+            self._n_act = torch.as_tensor(Nrm[act_idx], **f64)
+            if self.device.type != "cpu":
+                self._E, self._c = self._E.to(self.device), self._c.to(self.device)
+            # rest guard: R(t = n) must be I, else use axis–angle for that vertex
+            R_rest, _, V_rest, _, deg = procrustes_svd(self._E, self._c, self._n_act,
+                                                       rotation == "official")
+            self._warm = V_rest.contiguous() if self.device.type == "cpu" else None
+            err = (R_rest - torch.eye(3, dtype=torch.float64, device=R_rest.device)).abs()
+            guard = (err.reshape(-1, 9).amax(1) > REST_TOL) | deg
+            self._guard = guard.to(self.device)
+        else:
+            self._guard = torch.zeros(0, dtype=torch.bool, device=self.device)
+            self._warm = None
+        self.rest_guarded = np.zeros(n, dtype=bool)
+        self.rest_guarded[act_idx] = self._guard.cpu().numpy()
+
+        # ---- global step RHS constants: corners at free vertices ----
+        # corner k of face f (vertex a): g = κ_ab (v_a − v_b) + κ_ca (v_a − v_c), where edge ab is
+        # opposite corner k+2 and edge ca opposite corner k+1
+        if nfree:
+            k1, k2 = [1, 2, 0], [2, 0, 1]
+            g = (kappa[:, k2, None] * (-d[:, k2])) + (kappa[:, k1, None] * d[:, k1])
+            # d[:, k2] = v_{k+1} − v_k, so −d = v_a − v_b;  d[:, k1] = v_k − v_{k+2} = v_a − v_c
+            corner_free = free[F]                                       # (m,3)
+            cf, ck = np.nonzero(corner_free)
+            act_faces, face_local = np.unique(cf, return_inverse=True)
+            self._face_act = torch.as_tensor(amap[F[act_faces]], device=self.device)   # (Fa,3)
+            self._corner_face = torch.as_tensor(face_local.reshape(-1), device=self.device)
+            self._corner_g = torch.as_tensor(g[cf, ck], **f64)         # (C,3)
+            self._corner_row = torch.as_tensor(fmap[F[cf, ck]], device=self.device)
+        self._nfree = nfree
+        self._eye = torch.eye(3, **f64)
+
+    # ------------------------------------------------------------------
+    def initial_quantity(self) -> torch.Tensor:
+        """q at rest: (V,6) with unit area-weighted normals in columns 0..2 (vertices touching no
+        face get (0,1,0)) and ones in 3..5; ``dtype`` on ``device``."""
+        return torch.cat([self.rest_normals.clone(),
+                          torch.ones(self.n_vertices, 3, dtype=self.dtype, device=self.device)], 1)
+
+    def _check_q(self, q: torch.Tensor) -> torch.Tensor:
+        if not isinstance(q, torch.Tensor):
+            q = torch.as_tensor(np.asarray(q), device=self.device)
+        if q.shape != (self.n_vertices, 6):
+            raise ConfigError(f"q must have shape ({self.n_vertices}, 6), got {tuple(q.shape)}")
+        return q.to(device=self.device, dtype=torch.float64)
+
+    def _active_rotations_scales(self, q64: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        qa = q64[self._act_idx_t]
+        t = qa[:, :3] / torch.linalg.norm(qa[:, :3], dim=1, keepdim=True).clamp_min(1e-12)
+        R = procrustes_rotations(self._E, self._c, t, self._n_act,
+                                 official=self.rotation == "official",
+                                 always_axis_angle=self._guard, warm_start=self._warm)
+        return R, self.scale_clamp(qa[:, 3:])
+
+    def rotations(self, q) -> torch.Tensor:
+        """Per-vertex rotations R (V,3,3) (``dtype``); identity where not deformable."""
+        q64 = self._check_q(q)
+        out = self._eye.expand(self.n_vertices, 3, 3).clone()
+        if self._n_active:
+            R, _ = self._active_rotations_scales(q64)
+            out = out.index_copy(0, self._act_idx_t, R)
+        return out.to(self.dtype)
+
+    def scales(self, q) -> torch.Tensor:
+        """Clamped per-axis scales (V,3) (``dtype``); ones where not deformable."""
+        q64 = self._check_q(q)
+        out = torch.ones(self.n_vertices, 3, dtype=torch.float64, device=self.device)
+        if self._n_active:
+            out = out.index_copy(0, self._act_idx_t, self.scale_clamp(q64[self._act_idx_t, 3:]))
+        return out.to(self.dtype)
+
+    def transforms(self, q) -> torch.Tensor:
+        """M = diag(s)·R per vertex, (V,3,3) (``dtype``); identity where not deformable."""
+        return self.scales(q)[:, :, None] * self.rotations(q)
+
+    def __call__(self, q) -> torch.Tensor:
+        """Deformed vertices (V,3) (``dtype`` on ``device``), differentiable in q. Pinned
+        vertices are the base vertices bit for bit."""
+        q64 = self._check_q(q)
+        if self._nfree == 0 or self._n_active == 0:
+            return self.base_vertices + 0.0 * q[:, :3].to(self.dtype).sum() if \
+                isinstance(q, torch.Tensor) and q.requires_grad else self.base_vertices.clone()
+        R, s = self._active_rotations_scales(q64)
+        dM = s[:, :, None] * R - self._eye
+        dM = torch.cat([dM, dM.new_zeros(1, 3, 3)], 0)
+        b = RHSAssemble.apply(dM, self._face_act, self._corner_face, self._corner_g,
+                              self._corner_row, self._nfree)
+        delta = SymmetricSolve.apply(b, self._solver)
+        x_free = (self._vfree + delta).to(self.dtype)
+        return self.base_vertices.index_copy(0, self._free_idx_t, x_free)
