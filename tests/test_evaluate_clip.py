@@ -97,3 +97,17 @@ def test_vqa_says_why_it_is_not_computed():
         pass
     with pytest.raises(GuidanceUnavailable, match="t2v_metrics"):
         load_vqa()
+
+
+def test_clip_views_through_the_runs_renderer_match_the_builtin_framing():
+    s = trimesh.creation.icosphere(2)
+    a = clip_views(s.vertices, s.faces, resolution=48, renderer="radmesh")
+    b = clip_views(s.vertices, s.faces, resolution=48)
+    assert a.shape == b.shape == (32, 48, 48, 3) and a.dtype == np.uint8
+    cover_a, cover_b = (a < 250).any(-1).mean((1, 2)), (b < 250).any(-1).mean((1, 2))
+    # same cameras: the silhouettes cover the same share of every view (within AA/edge pixels)
+    np.testing.assert_allclose(cover_a, cover_b, atol=0.03)
+    assert (a[:, 0, 0] >= 250).all() and (a[:, 24, 24] < 250).all()
+    from radmesh.errors import RenderError
+    with pytest.raises(RenderError, match="unknown renderer"):
+        clip_views(s.vertices, s.faces, renderer="nope")

@@ -25,6 +25,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-pictures", action="store_true", help="metrics only: no PNGs or report files")
     p.add_argument("--samples", type=int, default=20000, help="surface samples per mesh for Chamfer/Hausdorff")
     p.add_argument("--device", default="cpu", help="torch device for CLIP/VQA (e.g. cuda)")
+    p.add_argument("--renderer", choices=("builtin", "radmesh"), default="builtin",
+                   help="renderer of the 32 CLIP views: builtin (deterministic) or radmesh (the run's renderer)")
     return p
 
 
@@ -56,7 +58,8 @@ def eval_main(argv: list[str]) -> int:
             out = Path(args.out) / (f"{i:02d}-{Path(path).stem}" if many else "")
         try:
             res = evaluate(path, out_dir=out, prompt=args.prompt, clip_model=args.clip_model, vqa=args.vqa,
-                           pictures=not args.no_pictures, samples=args.samples, device=args.device)
+                           pictures=not args.no_pictures, samples=args.samples, device=args.device,
+                           renderer=args.renderer)
         except RadmeshError as e:
             print(f"radmesh eval: {path}: {e}", file=sys.stderr)
             return 2

@@ -93,13 +93,30 @@ class ClipScorer:
         return {"clip_score": float(per.mean()), "clip_per_view": per.tolist(), "clip_model": self.name}
 
 
-def clip_views(vertices, faces, *, resolution: int = 224, fov: float = 45.0) -> np.ndarray:
+def clip_views(vertices, faces, *, resolution: int = 224, fov: float = 45.0, renderer: str = "builtin") -> np.ndarray:
     """The paper's 32 evaluation views of a mesh: elevations 15/30/45/60° × azimuths 0..315° step 45°,
-    white background, gray Lambert shading, camera distance fit to the bounding sphere.
-    Returns ``(32,H,W,3) uint8`` (elevation-major)."""
+    white background, gray diffuse shading lit from the camera, distance fit to the bounding sphere.
+
+    ``renderer``: ``"builtin"`` (this package's deterministic rasterizer, any machine) or
+    ``"radmesh"`` (the run's renderer ``radmesh.render.render_views`` with its default lights, i.e.
+    the look the guidance saw). Returns ``(32,H,W,3) uint8`` (elevation-major).
+    """
     c, d = framing(vertices, fov=fov)
-    cams = orbit_cameras(CLIP_ELEVATIONS, CLIP_AZIMUTHS, distance=d, fov=fov, center=c)
-    return shade_views(vertices, faces, cams, resolution=resolution)
+    if renderer == "builtin":
+        cams = orbit_cameras(CLIP_ELEVATIONS, CLIP_AZIMUTHS, distance=d, fov=fov, center=c)
+        return shade_views(vertices, faces, cams, resolution=resolution)
+    if renderer != "radmesh":
+        raise RenderError(f"unknown renderer {renderer!r}: use 'builtin' or 'radmesh'")
+    from radmesh.render import orbit_cameras as render_orbit
+    from radmesh.render import render_views
+
+    el = np.repeat(np.asarray(CLIP_ELEVATIONS), len(CLIP_AZIMUTHS))
+    az = np.tile(np.asarray(CLIP_AZIMUTHS), len(CLIP_ELEVATIONS))
+    cams = render_orbit(el, az, d, fov, target=c)
+    with torch.no_grad():
+        img = render_views(np.asarray(vertices, np.float64), np.asarray(faces), cams, resolution=resolution)
+    img = img.detach().clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
+    return np.rint(img * 255.0).astype(np.uint8)
 
 
 def _missing(source: str, err: Exception) -> GuidanceUnavailable:

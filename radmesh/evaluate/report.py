@@ -58,7 +58,8 @@ def _mesh_metrics(V, F, *, target_length=None, selection=None) -> dict:
     return res
 
 
-def _text_metrics(res: dict, V, F, prompt, *, clip_model, clip_scorer, vqa: bool, device: str) -> None:
+def _text_metrics(res: dict, V, F, prompt, *, clip_model, clip_scorer, vqa: bool, device: str,
+                  renderer: str = "builtin") -> None:
     skipped = res.setdefault("skipped", {})
     res["clip_score"] = None
     res["vqa_score"] = None
@@ -68,9 +69,10 @@ def _text_metrics(res: dict, V, F, prompt, *, clip_model, clip_scorer, vqa: bool
     views = None
     try:
         scorer = clip_scorer if clip_scorer is not None else load_clip(clip_model, device=device)
-        views = clip_views(V, F, resolution=max(224, int(scorer.image_size)))
+        views = clip_views(V, F, resolution=max(224, int(scorer.image_size)), renderer=renderer)
         res["clip"] = scorer.score(views, prompt)
         res["clip"]["views"] = len(views)
+        res["clip"]["renderer"] = renderer
         res["clip_score"] = res["clip"]["clip_score"]
     except GuidanceUnavailable as e:
         skipped["clip"] = str(e)
@@ -80,7 +82,7 @@ def _text_metrics(res: dict, V, F, prompt, *, clip_model, clip_scorer, vqa: bool
         return
     try:
         vs = load_vqa(device=device)
-        views = clip_views(V, F) if views is None else views
+        views = clip_views(V, F, renderer=renderer) if views is None else views
         res["vqa"] = vs.score(views, prompt)
         res["vqa_score"] = res["vqa"]["vqa_score"]
     except GuidanceUnavailable as e:
@@ -101,7 +103,7 @@ def _final_in_run_frame(rec: RunRecord) -> tuple[np.ndarray, str]:
 
 def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=None,
                  clip_scorer: ClipScorer | None = None, vqa: bool = False, pictures: bool = True,
-                 samples: int = 20000, seed: int = 0, device: str = "cpu") -> dict:
+                 samples: int = 20000, seed: int = 0, device: str = "cpu", renderer: str = "builtin") -> dict:
     """Evaluate a run directory; write pictures and ``report.md``/``report.html``/``metrics.json``
     into ``out_dir`` (default ``<run>/eval``).
 
@@ -190,7 +192,8 @@ def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=No
     else:
         res["skipped"]["target"] = "not a target-guided run"
 
-    _text_metrics(res, Vf, Ff, prompt, clip_model=clip_model, clip_scorer=clip_scorer, vqa=vqa, device=device)
+    _text_metrics(res, Vf, Ff, prompt, clip_model=clip_model, clip_scorer=clip_scorer, vqa=vqa, device=device,
+                  renderer=renderer)
 
     files: dict = {}
     if pictures:
@@ -219,7 +222,7 @@ def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=No
 
 def evaluate_mesh(path, *, out_dir=None, prompt: str | None = None, clip_model=None,
                   clip_scorer: ClipScorer | None = None, vqa: bool = False, pictures: bool = True,
-                  target_length: float | None = None, device: str = "cpu") -> dict:
+                  target_length: float | None = None, device: str = "cpu", renderer: str = "builtin") -> dict:
     """Evaluate a single mesh file (quality, topology, edges, CLIP if a prompt is given). Same keys as
     :func:`evaluate_run` where they apply; pictures go to ``out_dir`` (default ``<mesh>.eval/``)."""
     m = read_mesh(path)
@@ -229,7 +232,7 @@ def evaluate_mesh(path, *, out_dir=None, prompt: str | None = None, clip_model=N
     res.update(_mesh_metrics(m.vertices, m.faces, target_length=target_length))
     res["drift_max"] = res["chamfer"] = res["hausdorff"] = None
     _text_metrics(res, m.vertices, m.faces, prompt, clip_model=clip_model, clip_scorer=clip_scorer, vqa=vqa,
-                  device=device)
+                  device=device, renderer=renderer)
     files: dict = {}
     if pictures:
         out.mkdir(parents=True, exist_ok=True)
