@@ -10,7 +10,7 @@ import trimesh
 from radmesh.render import (Lights, antialias, orbit_cameras, rasterize, render_views,
                             topology_hash)
 from radmesh.render.shading import render_mesh, shade_torch, vertex_normals
-from render_helpers import clip
+from test_render_helpers import clip
 
 
 def _cos(a, b):

@@ -11,7 +11,7 @@ from trimesh.ray.ray_triangle import RayMeshIntersector
 from radmesh.errors import RenderError
 from radmesh.render import interpolate, orbit_cameras, rasterize, visibility_cpu
 from radmesh.render._torch_raster import visibility_torch
-from render_helpers import clip, sphere, spot
+from test_render_helpers import clip, sphere, spot
 
 
 def _pixel_rays(cam, px, py, H, W):
