@@ -205,8 +205,15 @@ class Deformer:
             if self.device.type != "cpu":
                 self._E, self._c = self._E.to(self.device), self._c.to(self.device)
             # rest guard: R(t = n) must be I, else use axis–angle for that vertex
-            R_rest, _, V_rest, _, deg = procrustes_svd(self._E, self._c, self._n_act,
-                                                       rotation == "official")
+            # warm start: a tangent frame (t1, t2, n); the rest covariance is nearly diagonal in it
+            na = Nrm[act_idx]
+            helper = np.where(np.abs(na[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+            t1 = np.cross(na, helper)
+            t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+            frame = torch.as_tensor(np.stack([t1, np.cross(na, t1), na], axis=2))
+            R_rest, _, V_rest, _, deg = procrustes_svd(
+                self._E, self._c, self._n_act, rotation == "official",
+                frame if self.device.type == "cpu" else None)
             self._warm = V_rest.contiguous() if self.device.type == "cpu" else None
             err = (R_rest - torch.eye(3, dtype=torch.float64, device=R_rest.device)).abs()
             guard = (err.reshape(-1, 9).amax(1) > REST_TOL) | deg
