@@ -86,7 +86,8 @@ class Viewer:
         self.guidance_idx = 0
         self.target_text = ""
         self.epochs = 30
-        self.adv = {"lr": 0.0, "lam": 0.0, "remesh_every": 0, "lr_schedule": "", "stage2_schedule": ""}
+        self.adv = {"lr": 0.0, "lam": 0.0, "remesh_every": 0, "lr_schedule": "", "stage2_schedule": "",
+                    "extra": ""}
         self.worker: RunWorker | None = None
         self.worker_node: str | None = None
         self.worker_norm: Any = None
@@ -277,6 +278,7 @@ class Viewer:
             out.append(f"optim.lr_schedule={self.adv['lr_schedule'].strip()}")
         if self.adv["stage2_schedule"].strip():
             out.append(f"guidance.stage2_schedule={self.adv['stage2_schedule'].strip()}")
+        out += [o.strip() for o in self.adv["extra"].split(";") if o.strip()]
         return out
 
     def start_grow(self, guidance_factory: Any = None) -> bool:
@@ -436,16 +438,16 @@ class Viewer:
         if self.status:
             psim.TextWrapped(self.status)
         open_flag = psim.ImGuiTreeNodeFlags_DefaultOpen
-        if psim.CollapsingHeader("File", open_flag):
-            self._file_panel(psim)
-        if psim.CollapsingHeader("Selection", open_flag):
-            self._selection_panel(psim)
-        if psim.CollapsingHeader("Prompt", open_flag):
-            self._prompt_panel(psim)
         if psim.CollapsingHeader("Run", open_flag):
             self._run_panel(psim)
+        if psim.CollapsingHeader("Selection", open_flag):
+            self._selection_panel(psim)
         if psim.CollapsingHeader("Timeline & edits", open_flag):
             self._timeline_panel(psim)
+        if psim.CollapsingHeader("Prompt", open_flag):
+            self._prompt_panel(psim)
+        if psim.CollapsingHeader("File", open_flag):
+            self._file_panel(psim)
         psim.End()
 
     def _file_panel(self, psim: Any) -> None:
@@ -549,6 +551,7 @@ class Viewer:
             _, self.adv["remesh_every"] = psim.InputInt("remesh every", int(self.adv["remesh_every"]))
             _, self.adv["lr_schedule"] = psim.InputText("lr schedule", self.adv["lr_schedule"])
             _, self.adv["stage2_schedule"] = psim.InputText("stage-2 schedule", self.adv["stage2_schedule"])
+            _, self.adv["extra"] = psim.InputText("overrides (a.b=1; c=2)", self.adv["extra"])
             psim.TreePop()
 
     def _pick_target_file(self) -> None:

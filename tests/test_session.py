@@ -48,8 +48,9 @@ def problem(tmp_path_factory):
 
 def _finish(session, node_id, **kw):
     w = session.start(node_id, **kw)
-    _wait(lambda: not w.alive, 240)
-    ups = w.poll()
+    ups = []
+    _wait(lambda: (ups.extend(w.poll()) or True) and not w.alive, 240)
+    ups.extend(w.poll())
     assert w.error is None, w.error
     return w, ups
 
@@ -98,8 +99,6 @@ def test_branch_from_snapshot_uses_its_geometry(grown, problem):
     V, F, bsel, norm = s.base(child.id)
     assert np.array_equal(V, snap1.vertices) and np.array_equal(F, snap1.faces) and np.array_equal(bsel, sel)
     assert norm is not None and norm.to_dict() == s.nodes[e1.id].normalization
-    started = {}
-
     def factory(cfg):
         from radmesh.guidance import make_guidance
         return make_guidance("target", **cfg.guidance_options())
@@ -111,7 +110,7 @@ def test_branch_from_snapshot_uses_its_geometry(grown, problem):
     # the child's run started in the parent's normalized frame from snapshot 1's geometry
     assert np.array_equal(run.original_vertices, snap1.vertices)
     assert run.normalization.to_dict() == s.nodes[e1.id].normalization
-    _wait(lambda: not w.alive, 240)
+    _wait(lambda: (w.poll() or True) and not w.alive, 240)
     assert s.nodes[child.id].status == "done"
     # a second branch from the same snapshot is a sibling
     sib = s.new_edit(e1.id, 1, selection=~sel, guidance="target", target=str(d / "target.obj"), epochs=3)
