@@ -13,7 +13,7 @@ from pathlib import Path
 NO_DISPLAY_MESSAGE = (
     "radmesh-viewer needs a display, and none was found (DISPLAY / WAYLAND_DISPLAY are unset).\n"
     "  * To run an edit without a GUI, use `radmesh run`:  radmesh run MESH --prompt TEXT --select SEL.npy --out DIR\n"
-    "  * To use the viewer on a headless machine start a virtual display, e.g.\n"
+    "  * To use the viewer on a headless machine, start a virtual X display (Xvfb), e.g.\n"
     "        xvfb-run -a -s \"-screen 0 1600x1000x24\" radmesh-viewer MESH\n"
     "    (apt-get install xvfb xauth libgl1 libgl1-mesa-dri), or render off-screen with EGL:\n"
     "        radmesh-viewer MESH --backend egl --frames N --screenshot shot.png"
