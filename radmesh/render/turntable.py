@@ -18,12 +18,13 @@ from radmesh.render.shading import _as_vertices, render_mesh
 
 def turntable(vertices, faces, path=None, *, n: int = 8, elevation: float = 20.0,
               resolution: int = 256, colors=None, columns: int | None = None,
-              distance: float = 2.5, fov: float = 50.0, light_power: float = math.pi,
+              distance: float | None = None, fov: float = 40.0, light_power: float = math.pi,
               background=1.0, backend: str = "auto") -> np.ndarray:
     """Render ``n`` views at evenly spaced azimuths around the mesh and tile them in a grid.
 
-    The mesh is framed by its bounding box: cameras orbit the box centre at ``distance`` times
-    the half of its largest extent. Lights sit at the cameras.
+    Cameras orbit the bounding-box centre. With ``distance=None`` the mesh is framed: the
+    camera sits where the bounding sphere (around the box centre) fills 90% of the view; else
+    ``distance`` is in multiples of that sphere's radius. Lights sit at the cameras.
 
     Args:
         vertices: (V,3), faces: (F,3) any integer type.
@@ -44,11 +45,13 @@ def turntable(vertices, faces, path=None, *, n: int = 8, elevation: float = 20.0
     if V.shape[0]:
         lo, hi = V.min(0).values, V.max(0).values
         center = ((lo + hi) / 2).numpy()
-        half = max(float((hi - lo).max()) / 2, 1e-6)
+        radius = max(float((V - (lo + hi) / 2).norm(dim=1).max()), 1e-6)
     else:
-        center, half = np.zeros(3), 1.0
+        center, radius = np.zeros(3), 1.0
+    if distance is None:
+        distance = 1.0 / (0.9 * math.sin(math.radians(fov) / 2))
     az = 90.0 + np.arange(n) * 360.0 / n  # first view from +z (front, +x to the right)
-    cams = orbit_cameras(elevation, az, distance * half, fov, target=center)
+    cams = orbit_cameras(elevation, az, distance * radius, fov, target=center)
     col = None
     if colors is not None:
         col = np.asarray(colors, dtype=np.float32)
