@@ -90,6 +90,7 @@ class RunWorker:
         self._paused_time = 0.0
         self._pause_start: float | None = None
         self.epochs_stepped = 0
+        self.waiting = False     # True while the thread idles in a pause (no epoch in flight)
 
     # ---- control (any thread) -------------------------------------------------------------
     def start(self) -> "RunWorker":
@@ -199,8 +200,10 @@ class RunWorker:
             n_faces = int(np.asarray(run.faces).shape[0])
             while not run.done:
                 while not self._go.wait(0.05):
+                    self.waiting = True
                     if self._stop.is_set():
                         break
+                self.waiting = False
                 if self._stop.is_set():
                     break
                 info = run.step()
