@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from scipy.spatial import cKDTree
 
 from radmesh.config import RunConfig
 from radmesh.errors import RunError, SelectionError
@@ -27,11 +26,17 @@ def _bumped(V: np.ndarray, height: float = 0.45, width: float = 0.45) -> np.ndar
     return V * (1.0 + height * np.exp(-(d / width) ** 2))[:, None]
 
 
-def _chamfer(A: np.ndarray, FA: np.ndarray, B: np.ndarray, FB: np.ndarray, n: int = 6000) -> float:
+def _chamfer(A: np.ndarray, FA: np.ndarray, B: np.ndarray, FB: np.ndarray, n: int = 4000) -> float:
+    """Symmetric mean point-to-surface distance (samples on each surface, exact closest points on the
+    other), so identical surfaces give 0 rather than a sampling-noise floor."""
+    import igl
+
     rng = np.random.default_rng(0)
     pa = trimesh.sample.sample_surface(trimesh.Trimesh(A, FA, process=False), n, seed=rng)[0]
     pb = trimesh.sample.sample_surface(trimesh.Trimesh(B, FB, process=False), n, seed=rng)[0]
-    return float(cKDTree(pb).query(pa)[0].mean() + cKDTree(pa).query(pb)[0].mean())
+    da = igl.point_mesh_squared_distance(pa, np.asarray(B, float), np.asarray(FB, np.int64))[0]
+    db = igl.point_mesh_squared_distance(pb, np.asarray(A, float), np.asarray(FA, np.int64))[0]
+    return float(np.sqrt(da).mean() + np.sqrt(db).mean())
 
 
 def _config(epochs: int, every: int, **over: object) -> RunConfig:

@@ -183,6 +183,9 @@ class Run:
                                  device=str(self.device))
         self.q = self.deformer.initial_quantity().detach().clone().requires_grad_(True)
         self._faces_t = torch.as_tensor(self.faces.astype(np.int32), device=self.device)
+        from radmesh.render import topology_hash
+
+        self._topology = topology_hash(self.faces)  # silhouette edges, rebuilt with every new base mesh
         self._current = self.base_vertices.copy()
         self._attach_guidance()
 
@@ -305,7 +308,7 @@ class Run:
         t = time.perf_counter()
         cams, lights = self._cameras(x)
         images, alpha = render_views(x, self._faces_t, cams, lights, resolution=rc.resolution,
-                                     return_alpha=True, backend=rc.backend)
+                                     return_alpha=True, backend=rc.backend, topology_hash=self._topology)
         tm["render"] = time.perf_counter() - t
 
         self.adam.zero_grad()
@@ -336,7 +339,11 @@ class Run:
             x_new = self.deformer(self.q.detach()).detach()
         if not torch.isfinite(x_new).all() or not torch.isfinite(self.q).all():
             self._nan_stop(epoch)
-        self._current = x_new.cpu().numpy().astype(np.float64)
+        # The deformer works in float32; the unselected (pinned) rows are taken from the float64 base
+        # so that they stay bit-identical through every bake.
+        cur = self.base_vertices.copy()
+        cur[self.selection] = x_new.cpu().numpy().astype(np.float64)[self.selection]
+        self._current = cur
         self.epoch = epoch
 
         remeshed, rindex = False, None
@@ -593,6 +600,8 @@ class Run:
             "selection_volume": self.selection_volume, "nan_grads": self.nan_grad_total,
             "preset": self.config.preset, "seed": self.config.seed,
             "final_loss": (self.history[-1].loss if self.history else None),
+            "target_length": getattr(self, "last_target_length", None),
+            "avglen": self.avglen,
         }
         if self.out_dir is None:
             return summary
