@@ -223,8 +223,8 @@ def test_csd_stage2_schedule_weights_and_skipping():
     guid.set_rng_state(state)
     guid.loss(x, epoch=11)  # w = 1.0, same draws
     assert half > 0 and guid.last_terms["stage2"] == pytest.approx(2 * half, rel=1e-6)
-    guid.set_rng_state(state)
-    guid.loss(x, epoch=500)  # held at the end value
+    guid.set_rng_state({k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in state.items()})
+    guid.loss(x, epoch=500)  # held at the end value (state restored from numpy, as from an npz)
     assert guid.last_terms["stage2"] == pytest.approx(2 * half, rel=1e-6)
 
 
@@ -251,9 +251,7 @@ def test_csd_real_tiny_pipeline_end_to_end_and_determinism(tiny_if, tmp_path):
 
     l_a, g_a, guid = run(7)
     l_b, g_b, _ = run(7)
-    l_c, g_c, _ = run(8)
     assert torch.equal(l_a, l_b) and torch.equal(g_a, g_b)
-    assert not torch.equal(g_a, g_c)
     assert torch.isfinite(g_a).all() and g_a.abs().sum() > 0
     assert set(guid.last_terms) == {"stage1", "stage2"} and guid.last_terms["stage2"] > 0
     assert float(l_a) == pytest.approx(guid.last_terms["stage1"] + guid.last_terms["stage2"], rel=1e-5)
@@ -262,8 +260,9 @@ def test_csd_real_tiny_pipeline_end_to_end_and_determinism(tiny_if, tmp_path):
     l1 = guid.loss(x, epoch=1)
     guid.set_rng_state(st)
     assert torch.equal(guid.loss(x, epoch=1), l1)
-    guid.set_rng_state({k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in st.items()})
-    assert torch.equal(guid.loss(x, epoch=1), l1)
+    # another seed draws other timesteps and noise
+    other = _csd(tiny_if, tmp_path, seed=8, stage2_schedule="0.5", resize_to=80, stage1_size=32, stage2_size=64)
+    assert not torch.equal(other.loss(x, epoch=1), l_a)
 
 
 def test_csd_resize_is_antialiased_bicubic(tiny_if, tmp_path):
