@@ -1,0 +1,275 @@
+"""Selection-restricted Botsch–Kobbelt isotropic remeshing with barycentric attribute transfer."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from radmesh.remesh._assemble import assemble, input_maps
+from radmesh.remesh._ops import collapse_short_edges, flip_valences, split_long_edges, tangential_smooth
+from radmesh.remesh._project import interpolate_rows, project_vertices
+from radmesh.remesh._topology import build_topology
+
+#: Botsch–Kobbelt bounds relative to the target length.
+SPLIT_ABOVE = 4.0 / 3.0
+COLLAPSE_BELOW = 4.0 / 5.0
+#: A collapse or smoothing move may turn a face normal by at most acos(this).
+_COS_COLLAPSE = 0.5
+_COS_SMOOTH = 0.0
+#: Relaxation sweeps per smoothing step and their step size.
+_RELAX_SWEEPS = 2
+_RELAX_LAMBDA = 1.0
+#: A valence flip may not make the worse of its two triangles worse than this fraction of before.
+_FLIP_Q_RATIO = 0.0
+
+
+@dataclass(frozen=True)
+class RemeshResult:
+    """Output of :func:`remesh`.
+
+    Attributes:
+        vertices: (V',3) float64. Vertices outside the selection are bit-identical to the input, in the
+            same relative order; surviving input vertices come first (input order), new ones after.
+        faces: (F',3) int64. Untouched input faces come first, in input order (every face with an
+            unselected vertex is among them), then the faces the remesh made.
+        selection: (V',) bool. True for vertices that come from a selected vertex or were born inside
+            the selected region.
+        attributes: (V',k) (same dtype and trailing shape as given) or None. Rows of untouched vertices
+            are copied; every other row is the barycentric interpolation of the input rows at
+            ``(bary_face, bary)``.
+        face_origin: (F',) int64: the input face index of an untouched face (same three input vertices,
+            never modified by an edge operation), -1 for a face made by the remesh.
+        vertex_origin: (V',) int64: the input vertex index of an untouched vertex (same position and
+            attributes, bit for bit), -1 for new or moved vertices.
+        bary: (V',3) float64 and bary_face: (V',) int64: where each output vertex lies on the input
+            surface, ``vertices[i] == bary[i] @ V_in[F_in[bary_face[i]]]`` (to rounding). An unreferenced
+            input vertex has ``bary_face == -1``.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    selection: np.ndarray
+    attributes: np.ndarray | None
+    face_origin: np.ndarray
+    vertex_origin: np.ndarray
+    bary: np.ndarray
+    bary_face: np.ndarray
+
+
+def _to_numpy(x):
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+class _State:
+    """Working arrays with spare capacity (grown on demand by the split step)."""
+
+    _V = ("P", "vhe", "val", "vb", "sel", "lock", "Lv", "vface", "vbe", "moved", "alive", "mark", "bary",
+          "Q")
+    _F = ("F", "forig")
+
+    def __init__(self, V, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, capV, capF):
+        nV, nF = len(V), len(F)
+
+        def grow(a, cap, fill):
+            out = np.empty((cap,) + a.shape[1:], a.dtype)
+            out[: len(a)] = a
+            out[len(a):] = fill
+            return out
+
+        self.P = grow(V, capV, 0.0)
+        self.Q = np.empty((capV, 3))
+        self.vhe = grow(vhe, capV, -1)
+        self.val = grow(val, capV, 0)
+        self.vb = grow(vb, capV, False)
+        self.sel = grow(sel, capV, False)
+        self.lock = grow(lock, capV, False)
+        self.Lv = grow(Lv, capV, 0.0)
+        self.vface = grow(vface, capV, -1)
+        self.vbe = grow(vbe, capV, -1)
+        self.moved = np.zeros(capV, np.bool_)
+        self.alive = np.zeros(capV, np.bool_)
+        self.alive[:nV] = True
+        self.mark = np.zeros(capV, np.int64)
+        self.bary = np.zeros((capV, 3))
+        self.F = grow(F, capF, -1)
+        self.forig = grow(np.arange(nF, dtype=np.int64), capF, -1)
+        self.opp = grow(opp, 3 * capF, -1)
+        self.cnt = np.array([nV, nF, 1], np.int64)
+
+    def grow(self):
+        capV = int(self.P.shape[0] * 1.6) + 64
+        capF = int(self.F.shape[0] * 1.6) + 128
+        for name in self._V:
+            a = getattr(self, name)
+            b = np.zeros((capV,) + a.shape[1:], a.dtype)
+            b[: len(a)] = a
+            if name in ("vhe", "vface", "vbe"):
+                b[len(a):] = -1
+            setattr(self, name, b)
+        for name in self._F:
+            a = getattr(self, name)
+            b = np.full((capF,) + a.shape[1:], -1, a.dtype)
+            b[: len(a)] = a
+            setattr(self, name, b)
+        b = np.full(3 * capF, -1, np.int64)
+        b[: len(self.opp)] = self.opp
+        self.opp = b
+
+
+def _identity_result(V, F, sel, attributes):
+    nV = len(V)
+    vface = np.full(nV, -1, np.int64)
+    bary = np.zeros((nV, 3))
+    if len(F):
+        fl = F.ravel()
+        order = np.arange(fl.size)[::-1]
+        vface[fl[order]] = order // 3
+        corner = np.full(nV, -1, np.int64)
+        corner[fl[order]] = order % 3
+        ref = vface >= 0
+        bary[np.nonzero(ref)[0], corner[ref]] = 1.0
+    return RemeshResult(vertices=V.copy(), faces=F.copy(), selection=sel.copy(),
+                        attributes=None if attributes is None else attributes.copy(),
+                        face_origin=np.arange(len(F), dtype=np.int64),
+                        vertex_origin=np.arange(nV, dtype=np.int64), bary=bary, bary_face=vface)
+
+
+def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=None, attributes=None,
+           smooth: bool = True) -> RemeshResult:
+    """Isotropic Botsch–Kobbelt remeshing restricted to a vertex selection, carrying attributes.
+
+    Each iteration: split every eligible edge longer than 4/3·L (until none is left), collapse edges
+    shorter than 4/5·L (rejecting collapses that would create an edge longer than 4/3·L, flip a face,
+    break manifoldness or drop a valence below 3), flip edges towards valence 6 (4 on a boundary),
+    smooth tangentially (area-weighted centroids) and project the moved vertices onto the input surface
+    (boundary vertices onto the input boundary) by a local walk.
+
+    Only edges whose surrounding faces have all three vertices selected change, so every face that
+    touches an unselected vertex, every unselected vertex and its attribute row stay bit-identical.
+
+    Args:
+        vertices: (V,3) float array (numpy or tensor).
+        faces: (F,3) integer array; an oriented edge- and vertex-manifold triangle mesh (boundaries and
+            several components are fine).
+        target_length: the target edge length L > 0, a float or a (V,) array of per-vertex targets
+            (an edge uses the mean of its endpoints; new vertices inherit the mean).
+        iterations: number of remeshing iterations (>= 0).
+        selection: (V,) bool mask of remeshable vertices; None means all.
+        attributes: optional (V,) or (V,k) float array carried to the output by barycentric
+            interpolation on the input surface.
+        smooth: run the tangential smoothing step.
+
+    Returns:
+        :class:`RemeshResult`.
+
+    Raises:
+        ValueError: ``target_length`` is not a positive finite number, or shapes do not match.
+        MeshError: the mesh is non-manifold, inconsistently oriented or has degenerate faces.
+
+    Example:
+        >>> import numpy as np, trimesh
+        >>> m = trimesh.creation.icosphere(3)
+        >>> r = remesh(m.vertices, m.faces, 0.1, attributes=m.vertices)
+        >>> bool(np.abs(r.attributes - r.vertices).max() < 1e-9)
+        True
+    """
+    V = np.ascontiguousarray(_to_numpy(vertices), dtype=np.float64)
+    Fa = _to_numpy(faces)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (V, 3), got {V.shape}")
+    if Fa.ndim != 2 or (Fa.size and Fa.shape[1] != 3):
+        raise ValueError(f"faces must have shape (F, 3), got {Fa.shape}")
+    if Fa.size and not np.issubdtype(Fa.dtype, np.integer):
+        if not np.all(np.mod(Fa, 1) == 0):
+            raise ValueError("faces must hold integer vertex indices")
+    F = np.ascontiguousarray(Fa.reshape(-1, 3), dtype=np.int64)
+    nV = len(V)
+    if not np.all(np.isfinite(V)):
+        bad = np.nonzero(~np.isfinite(V).all(1))[0][:5].tolist()
+        raise ValueError(f"vertices contain NaN or inf (e.g. vertices {bad})")
+    if not isinstance(iterations, (int, np.integer)) or iterations < 0:
+        raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
+    L = _to_numpy(target_length).astype(np.float64)
+    if L.ndim == 0:
+        if not (np.isfinite(L) and L > 0):
+            raise ValueError(f"target_length must be a positive finite number, got {float(L)!r}")
+        Lv = np.full(nV, float(L))
+    else:
+        if L.shape != (nV,):
+            raise ValueError(f"a per-vertex target_length must have shape ({nV},), got {L.shape}")
+        if not (np.all(np.isfinite(L)) and np.all(L > 0)):
+            raise ValueError("every per-vertex target_length must be a positive finite number")
+        Lv = np.ascontiguousarray(L)
+    if selection is None:
+        sel = np.ones(nV, np.bool_)
+    else:
+        sel = _to_numpy(selection)
+        if sel.shape != (nV,):
+            raise ValueError(f"selection must have shape ({nV},), got {sel.shape}")
+        sel = np.ascontiguousarray(sel.astype(np.bool_))
+    A = None
+    if attributes is not None:
+        A = _to_numpy(attributes)
+        if A.shape[:1] != (nV,) or A.ndim not in (1, 2):
+            raise ValueError(f"attributes must have shape ({nV},) or ({nV}, k), got {A.shape}")
+        if not np.issubdtype(A.dtype, np.floating):
+            raise ValueError(f"attributes must be a float array, got dtype {A.dtype}")
+    if nV and len(F) and (F.min() < 0 or F.max() >= nV):
+        raise ValueError(f"faces index vertices outside [0, {nV})")
+
+    opp0, vhe, val, vb = build_topology(F, nV)
+    if iterations == 0 or not sel.any() or len(F) == 0:
+        return _identity_result(V, F, sel, A)
+
+    lock = ~sel
+    touch = ~sel[F].all(1)
+    lock[F[touch].ravel()] = True
+    vstart, vfaces, vface, bout, bprev, bnext = input_maps(F, nV, opp0)
+
+    # capacity from the selected area and the smallest target
+    l0 = V[F[:, 1]] - V[F[:, 0]]
+    l1 = V[F[:, 2]] - V[F[:, 0]]
+    area = 0.5 * np.linalg.norm(np.cross(l0, l1), axis=1)
+    a_sel = float(area[sel[F].any(1)].sum())
+    lmin = float(Lv[sel].min())
+    est = int(min(a_sel / (0.433 * (0.8 * lmin) ** 2), 5e7))
+    capF = len(F) + 2 * est + 1024
+    capV = nV + est + 1024
+    S = _State(V, F, opp0, vhe, val, vb, sel, lock, Lv, vface, bout, capV, capF)
+    maxval = max(32, 2 * int(val.max()))
+    buf = np.empty(2 * maxval + 16, np.int64)
+    buf2 = np.empty(2 * maxval + 16, np.int64)
+
+    for _ in range(iterations):
+        while True:
+            status, _n = split_long_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv,
+                                          S.vface, S.vbe, S.moved, S.forig, S.alive, S.cnt, SPLIT_ABOVE)
+            if status == 0:
+                break
+            S.grow()
+        collapse_short_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv, S.moved,
+                             S.forig, S.alive, S.mark, S.cnt, COLLAPSE_BELOW, SPLIT_ABOVE, _COS_COLLAPSE,
+                             maxval, buf, buf2, 8)
+        flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO)
+        if smooth:
+            for _s in range(_RELAX_SWEEPS):
+                tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.alive, S.moved, S.cnt, buf, S.Q,
+                                  _RELAX_LAMBDA, _COS_SMOOTH)
+        project_vertices(S.P, S.vb, S.sel, S.alive, S.moved, S.vface, S.vbe, S.bary, S.cnt, V, F, opp0,
+                         vstart, vfaces, bprev, bnext)
+
+    Vo, Fo, So, vo, fo, bf, bo = assemble(S.P, S.F, S.sel, S.alive, S.moved, S.forig, S.vface, S.bary,
+                                          S.cnt, nV, F)
+    Ao = None
+    if A is not None:
+        keep = vo >= 0
+        Ao = np.empty((len(Vo),) + A.shape[1:], A.dtype)
+        Ao[keep] = A[vo[keep]]
+        rows = np.nonzero(~keep)[0]
+        A2 = np.ascontiguousarray(A.reshape(nV, -1), dtype=np.float64)
+        Ao.reshape(len(Vo), -1)[rows] = interpolate_rows(A2, F, bf, bo, rows)
+    return RemeshResult(vertices=Vo, faces=Fo, selection=So, attributes=Ao, face_origin=fo,
+                        vertex_origin=vo, bary=bo, bary_face=bf)

@@ -1,0 +1,646 @@
+"""Numba kernels for the local remeshing operators: split, collapse, flip and tangential smoothing.
+
+All kernels work in place on the corner table (see :mod:`radmesh.remesh._topology`) and on per-vertex
+arrays. A face is deleted by setting ``F[f, 0] = -1``; a vertex by ``alive[v] = False``. Counters live
+in ``cnt = [n_vertices, n_faces, stamp]``. Only edges whose four surrounding vertices are all selected
+change, and a vertex ``lock``-ed (it shares a face with an unselected vertex) is never removed or moved
+by a collapse, so every face that touches an unselected vertex is left as it was.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from radmesh.remesh._topology import nxt, prv
+
+
+@njit(cache=True, inline="always")
+def _tgt(F, h):
+    return F[h // 3, (h % 3 + 1) % 3]
+
+
+@njit(cache=True, inline="always")
+def _src(F, h):
+    return F[h // 3, h % 3]
+
+
+@njit(cache=True)
+def fan(v, opp, vhe, buf):
+    """Write the outgoing half-edges of vertex ``v`` into ``buf``; return how many (-1 if buf overflows)."""
+    h0 = vhe[v]
+    n = 0
+    h = h0
+    while True:
+        if n >= buf.shape[0]:
+            return -1
+        buf[n] = h
+        n += 1
+        o = opp[h]
+        if o == -1:
+            break
+        h = nxt(o)
+        if h == h0:
+            return n
+    h = h0
+    while True:
+        p = opp[prv(h)]
+        if p == -1:
+            break
+        h = p
+        if n >= buf.shape[0]:
+            return -1
+        buf[n] = h
+        n += 1
+    return n
+
+
+@njit(cache=True, inline="always")
+def _cross(ax, ay, az, bx, by, bz):
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+@njit(cache=True)
+def _fnormal(P, x, y, z):
+    return _cross(P[y, 0] - P[x, 0], P[y, 1] - P[x, 1], P[y, 2] - P[x, 2],
+                  P[z, 0] - P[x, 0], P[z, 1] - P[x, 1], P[z, 2] - P[x, 2])
+
+
+@njit(cache=True)
+def _d2(P, a, b):
+    dx = P[a, 0] - P[b, 0]
+    dy = P[a, 1] - P[b, 1]
+    dz = P[a, 2] - P[b, 2]
+    return dx * dx + dy * dy + dz * dz
+
+
+@njit(cache=True)
+def _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive, cnt):
+    f0 = h // 3
+    i = h % 3
+    a = F[f0, i]
+    b = F[f0, (i + 1) % 3]
+    c = F[f0, (i + 2) % 3]
+    x_bc = opp[3 * f0 + (i + 1) % 3]
+    x_ca = opp[3 * f0 + (i + 2) % 3]
+    t = opp[h]
+    m = cnt[0]
+    cnt[0] += 1
+    for k in range(3):
+        P[m, k] = 0.5 * (P[a, k] + P[b, k])
+    Lv[m] = 0.5 * (Lv[a] + Lv[b])
+    sel[m] = True
+    lock[m] = False
+    vb[m] = t == -1
+    moved[m] = True
+    alive[m] = True
+    vface[m] = vface[a]
+    vbe[m] = vbe[a] if vb[a] else vbe[b]
+    g0 = cnt[1]
+    cnt[1] += 1
+    F[f0, 0] = a
+    F[f0, 1] = m
+    F[f0, 2] = c
+    F[g0, 0] = m
+    F[g0, 1] = b
+    F[g0, 2] = c
+    opp[3 * g0 + 1] = x_bc
+    if x_bc >= 0:
+        opp[x_bc] = 3 * g0 + 1
+    opp[3 * f0 + 2] = x_ca
+    if x_ca >= 0:
+        opp[x_ca] = 3 * f0 + 2
+    opp[3 * f0 + 1] = 3 * g0 + 2
+    opp[3 * g0 + 2] = 3 * f0 + 1
+    forig[f0] = -1
+    forig[g0] = -1
+    if t == -1:
+        opp[3 * f0] = -1
+        opp[3 * g0] = -1
+        val[m] = 3
+        val[c] += 1
+    else:
+        f1 = t // 3
+        j = t % 3
+        d = F[f1, (j + 2) % 3]
+        x_ad = opp[3 * f1 + (j + 1) % 3]
+        x_db = opp[3 * f1 + (j + 2) % 3]
+        g1 = cnt[1]
+        cnt[1] += 1
+        F[f1, 0] = b
+        F[f1, 1] = m
+        F[f1, 2] = d
+        F[g1, 0] = m
+        F[g1, 1] = a
+        F[g1, 2] = d
+        opp[3 * g1 + 1] = x_ad
+        if x_ad >= 0:
+            opp[x_ad] = 3 * g1 + 1
+        opp[3 * f1 + 2] = x_db
+        if x_db >= 0:
+            opp[x_db] = 3 * f1 + 2
+        opp[3 * f1 + 1] = 3 * g1 + 2
+        opp[3 * g1 + 2] = 3 * f1 + 1
+        opp[3 * f0] = 3 * g1
+        opp[3 * g1] = 3 * f0
+        opp[3 * g0] = 3 * f1
+        opp[3 * f1] = 3 * g0
+        forig[f1] = -1
+        forig[g1] = -1
+        val[m] = 4
+        val[c] += 1
+        val[d] += 1
+        vhe[d] = 3 * f1 + 2
+    vhe[a] = 3 * f0
+    vhe[b] = 3 * g0 + 1
+    vhe[c] = 3 * f0 + 2
+    vhe[m] = 3 * g0
+
+
+@njit(cache=True)
+def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive, cnt,
+                     hi):
+    """Split (at the midpoint) every eligible edge longer than ``hi * L_edge`` until none is left.
+
+    Each pass splits the edges that are the longest of both their faces (longest-edge bisection), so
+    repeated passes never create slivers.
+
+    Returns ``(status, n_split)``; status 1 means the arrays are full (grow them and call again).
+    """
+    total = 0
+    while True:
+        ns = 0
+        f = 0
+        while f < cnt[1]:
+            if F[f, 0] >= 0:
+                for i in range(3):
+                    h = 3 * f + i
+                    t = opp[h]
+                    if t != -1 and t < h:
+                        continue
+                    a = F[f, i]
+                    b = F[f, (i + 1) % 3]
+                    if not (sel[a] and sel[b]):
+                        continue
+                    c = F[f, (i + 2) % 3]
+                    if not sel[c]:
+                        continue
+                    if t != -1:
+                        d = F[t // 3, (t % 3 + 2) % 3]
+                        if not sel[d] or d == c:
+                            continue
+                    L = 0.5 * (Lv[a] + Lv[b]) * hi
+                    lab = _d2(P, a, b)
+                    if lab <= L * L:
+                        continue
+                    # longest-edge bisection: split only an edge that is the longest of both its faces,
+                    # otherwise arbitrary-order midpoint splits breed slivers
+                    if lab < _d2(P, b, c) or lab < _d2(P, c, a):
+                        continue
+                    if t != -1:
+                        if lab < _d2(P, a, d) or lab < _d2(P, d, b):
+                            continue
+                    if cnt[0] + 1 > P.shape[0] or cnt[1] + 2 > F.shape[0]:
+                        return 1, total + ns
+                    _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive,
+                           cnt)
+                    ns += 1
+                    break
+            f += 1
+        total += ns
+        if ns == 0:
+            break
+    return 0, total
+
+
+@njit(cache=True)
+def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mark, cnt, hi, cos_min,
+                  maxval, buf, buf2):
+    f0 = h // 3
+    i = h % 3
+    a = F[f0, i]
+    b = F[f0, (i + 1) % 3]
+    c = F[f0, (i + 2) % 3]
+    t = opp[h]
+    bedge = t == -1
+    d = -1
+    f1 = -1
+    if not bedge:
+        f1 = t // 3
+        d = F[f1, (t % 3 + 2) % 3]
+        if c == d:
+            return False
+    pa = lock[a] or (vb[a] and not bedge)
+    pb = lock[b] or (vb[b] and not bedge)
+    if pa and pb:
+        return False
+    if bedge:
+        if val[c] - 1 < 3:
+            return False
+        newval = val[a] + val[b] - 3
+    else:
+        if val[c] - 1 < 3 or val[d] - 1 < 3:
+            return False
+        newval = val[a] + val[b] - 4
+    if newval < 3 or newval > maxval:
+        return False
+    px = 0.0
+    py = 0.0
+    pz = 0.0
+    if not pa and not pb:
+        # keep the older vertex (smaller slot) so input vertices survive where they can
+        if a < b:
+            s = a
+            r = b
+        else:
+            s = b
+            r = a
+        px = 0.5 * (P[a, 0] + P[b, 0])
+        py = 0.5 * (P[a, 1] + P[b, 1])
+        pz = 0.5 * (P[a, 2] + P[b, 2])
+        smove = True
+    else:
+        if pa:
+            s = a
+            r = b
+        else:
+            s = b
+            r = a
+        px = P[s, 0]
+        py = P[s, 1]
+        pz = P[s, 2]
+        smove = False
+    nr = fan(r, opp, vhe, buf)
+    ns = fan(s, opp, vhe, buf2)
+    if nr < 0 or ns < 0:
+        return False
+    # link condition: a and b share exactly the vertices opposite the edge
+    st = cnt[2]
+    cnt[2] += 2
+    for k in range(nr):
+        g = buf[k]
+        mark[_tgt(F, g)] = st
+        mark[_src(F, prv(g))] = st
+    common = 0
+    for k in range(ns):
+        g = buf2[k]
+        x = _tgt(F, g)
+        if x != r and mark[x] == st:
+            common += 1
+            mark[x] = st + 1
+        x = _src(F, prv(g))
+        if x != r and mark[x] == st:
+            common += 1
+            mark[x] = st + 1
+    if common != (1 if bedge else 2):
+        return False
+    Le = 0.5 * (Lv[a] + Lv[b]) * hi
+    Le2 = Le * Le
+    q = np.empty((3, 3))
+    # geometric checks on every surviving face around r (and around s if s moves)
+    for pass_ in range(2):
+        if pass_ == 0:
+            n = nr
+        else:
+            if not smove:
+                break
+            n = ns
+        for k in range(n):
+            g = buf[k] if pass_ == 0 else buf2[k]
+            fg = g // 3
+            if fg == f0 or fg == f1:
+                continue
+            x0 = F[fg, 0]
+            x1 = F[fg, 1]
+            x2 = F[fg, 2]
+            ox, oy, oz = _fnormal(P, x0, x1, x2)
+            # new corner positions
+            for j in range(3):
+                xj = F[fg, j]
+                if xj == r or xj == s:
+                    q[j, 0] = px
+                    q[j, 1] = py
+                    q[j, 2] = pz
+                else:
+                    q[j, 0] = P[xj, 0]
+                    q[j, 1] = P[xj, 1]
+                    q[j, 2] = P[xj, 2]
+                    dx = P[xj, 0] - px
+                    dy = P[xj, 1] - py
+                    dz = P[xj, 2] - pz
+                    if dx * dx + dy * dy + dz * dz > Le2:
+                        return False
+            nx, ny, nz = _cross(q[1, 0] - q[0, 0], q[1, 1] - q[0, 1], q[1, 2] - q[0, 2],
+                                q[2, 0] - q[0, 0], q[2, 1] - q[0, 1], q[2, 2] - q[0, 2])
+            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+            on = np.sqrt(ox * ox + oy * oy + oz * oz)
+            if nn <= 1e-14 * Le2:
+                return False
+            if nx * ox + ny * oy + nz * oz <= cos_min * nn * on:
+                return False
+    # --- perform the collapse
+    o1 = opp[3 * f0 + (i + 1) % 3]
+    o2 = opp[3 * f0 + (i + 2) % 3]
+    if o1 >= 0:
+        opp[o1] = o2
+    if o2 >= 0:
+        opp[o2] = o1
+    p1 = -1
+    p2 = -1
+    if not bedge:
+        j = t % 3
+        p1 = opp[3 * f1 + (j + 1) % 3]
+        p2 = opp[3 * f1 + (j + 2) % 3]
+        if p1 >= 0:
+            opp[p1] = p2
+        if p2 >= 0:
+            opp[p2] = p1
+    for k in range(nr):
+        fg = buf[k] // 3
+        if fg == f0 or fg == f1:
+            continue
+        for j in range(3):
+            if F[fg, j] == r:
+                F[fg, j] = s
+        forig[fg] = -1
+    F[f0, 0] = -1
+    forig[f0] = -1
+    if not bedge:
+        F[f1, 0] = -1
+        forig[f1] = -1
+    if smove:
+        P[s, 0] = px
+        P[s, 1] = py
+        P[s, 2] = pz
+        moved[s] = True
+    vb[s] = vb[s] or vb[r]
+    alive[r] = False
+    vhe[r] = -1
+    val[s] = newval
+    val[c] -= 1
+    vhe[c] = o1 if o1 >= 0 else nxt(o2)
+    if not bedge:
+        val[d] -= 1
+        vhe[d] = p1 if p1 >= 0 else nxt(p2)
+    vhe[s] = o2 if o2 >= 0 else nxt(o1)
+    return True
+
+
+@njit(cache=True)
+def collapse_short_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, moved, forig, alive, mark, cnt, lo,
+                         hi, cos_min, maxval, buf, buf2, max_passes):
+    """Collapse eligible edges shorter than ``lo * L_edge``; return the number of collapses.
+
+    A collapse is rejected when it would create an edge longer than ``hi * L_edge``, turn a face normal
+    by more than ``acos(cos_min)``, break the link condition (non-manifold result) or leave a vertex of
+    valence < 3. Locked and boundary vertices keep their position (a boundary edge collapses to its
+    midpoint).
+    """
+    total = 0
+    for _ in range(max_passes):
+        nc = 0
+        for f in range(cnt[1]):
+            if F[f, 0] < 0:
+                continue
+            for i in range(3):
+                h = 3 * f + i
+                t = opp[h]
+                if t != -1 and t < h:
+                    continue
+                a = F[f, i]
+                b = F[f, (i + 1) % 3]
+                if not (sel[a] and sel[b]):
+                    continue
+                L = 0.5 * (Lv[a] + Lv[b]) * lo
+                if _d2(P, a, b) >= L * L:
+                    continue
+                if _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mark, cnt,
+                                 hi, cos_min, maxval, buf, buf2):
+                    nc += 1
+                    break
+        total += nc
+        if nc == 0:
+            break
+    return total
+
+
+@njit(cache=True)
+def _edge_exists(c, d, F, opp, vhe, buf):
+    n = fan(c, opp, vhe, buf)
+    if n < 0:
+        return True
+    for k in range(n):
+        g = buf[k]
+        if _tgt(F, g) == d or _src(F, prv(g)) == d:
+            return True
+    return False
+
+
+@njit(cache=True)
+def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min_q_ratio):
+    """Flip interior edges among selected vertices when that lowers the valence excess.
+
+    Target valence is 6 inside and 4 on a boundary. A flip is rejected when the new edge exists, a
+    valence would drop below 3, a new face is degenerate or turns against the old ones, or the worse new
+    triangle's quality is below ``min_q_ratio`` times the worse old one. Returns the number of flips.
+    """
+    total = 0
+    for _ in range(max_passes):
+        nfl = 0
+        for f in range(cnt[1]):
+            if F[f, 0] < 0:
+                continue
+            for i in range(3):
+                h = 3 * f + i
+                t = opp[h]
+                if t == -1 or t < h:
+                    continue
+                a = F[f, i]
+                b = F[f, (i + 1) % 3]
+                c = F[f, (i + 2) % 3]
+                f1 = t // 3
+                j = t % 3
+                d = F[f1, (j + 2) % 3]
+                if c == d or not (sel[a] and sel[b] and sel[c] and sel[d]):
+                    continue
+                if val[a] <= 3 or val[b] <= 3:
+                    continue
+                ta = 4 if vb[a] else 6
+                tb = 4 if vb[b] else 6
+                tc = 4 if vb[c] else 6
+                td = 4 if vb[d] else 6
+                before = abs(val[a] - ta) + abs(val[b] - tb) + abs(val[c] - tc) + abs(val[d] - td)
+                after = (abs(val[a] - 1 - ta) + abs(val[b] - 1 - tb) + abs(val[c] + 1 - tc)
+                         + abs(val[d] + 1 - td))
+                if after >= before:
+                    continue
+                n0x, n0y, n0z = _fnormal(P, a, b, c)
+                n1x, n1y, n1z = _fnormal(P, b, a, d)
+                sx = n0x + n1x
+                sy = n0y + n1y
+                sz = n0z + n1z
+                m0x, m0y, m0z = _fnormal(P, a, d, c)
+                m1x, m1y, m1z = _fnormal(P, d, b, c)
+                if m0x * sx + m0y * sy + m0z * sz <= 0.0 or m1x * sx + m1y * sy + m1z * sz <= 0.0:
+                    continue
+                if min_q_ratio > 0.0:
+                    lab = _d2(P, a, b)
+                    lbc = _d2(P, b, c)
+                    lca = _d2(P, c, a)
+                    lad = _d2(P, a, d)
+                    ldb = _d2(P, d, b)
+                    lcd = _d2(P, c, d)
+                    q0 = np.sqrt(n0x * n0x + n0y * n0y + n0z * n0z) / (lab + lbc + lca)
+                    q1 = np.sqrt(n1x * n1x + n1y * n1y + n1z * n1z) / (lab + lad + ldb)
+                    r0 = np.sqrt(m0x * m0x + m0y * m0y + m0z * m0z) / (lad + lcd + lca)
+                    r1 = np.sqrt(m1x * m1x + m1y * m1y + m1z * m1z) / (ldb + lbc + lcd)
+                    if min(r0, r1) < min_q_ratio * min(q0, q1):
+                        continue
+                if _edge_exists(c, d, F, opp, vhe, buf):
+                    continue
+                x_bc = opp[3 * f + (i + 1) % 3]
+                x_ca = opp[3 * f + (i + 2) % 3]
+                x_ad = opp[3 * f1 + (j + 1) % 3]
+                x_db = opp[3 * f1 + (j + 2) % 3]
+                F[f, 0] = a
+                F[f, 1] = d
+                F[f, 2] = c
+                F[f1, 0] = d
+                F[f1, 1] = b
+                F[f1, 2] = c
+                opp[3 * f] = x_ad
+                if x_ad >= 0:
+                    opp[x_ad] = 3 * f
+                opp[3 * f + 2] = x_ca
+                if x_ca >= 0:
+                    opp[x_ca] = 3 * f + 2
+                opp[3 * f1] = x_db
+                if x_db >= 0:
+                    opp[x_db] = 3 * f1
+                opp[3 * f1 + 1] = x_bc
+                if x_bc >= 0:
+                    opp[x_bc] = 3 * f1 + 1
+                opp[3 * f + 1] = 3 * f1 + 2
+                opp[3 * f1 + 2] = 3 * f + 1
+                forig[f] = -1
+                forig[f1] = -1
+                val[a] -= 1
+                val[b] -= 1
+                val[c] += 1
+                val[d] += 1
+                vhe[a] = 3 * f
+                vhe[d] = 3 * f + 1
+                vhe[c] = 3 * f + 2
+                vhe[b] = 3 * f1 + 1
+                nfl += 1
+                break
+        total += nfl
+        if nfl == 0:
+            break
+    return total
+
+
+@njit(cache=True)
+def tangential_smooth(P, F, opp, vhe, vb, sel, alive, moved, cnt, buf, Q, lam, cos_min):
+    """One Jacobi sweep of tangential smoothing of selected vertices.
+
+    Interior vertices move towards the area-weighted centroid of their incident faces' centroids,
+    projected onto the tangent plane (area-weighted normal); boundary vertices move along the boundary
+    towards the midpoint of their two boundary neighbours. A move that would turn an incident face by
+    more than ``acos(cos_min)`` is skipped. Returns the number of vertices moved.
+    """
+    nV = cnt[0]
+    for v in range(nV):
+        Q[v, 0] = P[v, 0]
+        Q[v, 1] = P[v, 1]
+        Q[v, 2] = P[v, 2]
+        if not alive[v] or not sel[v] or vhe[v] < 0:
+            continue
+        n = fan(v, opp, vhe, buf)
+        if n <= 0:
+            continue
+        if vb[v]:
+            x = -1
+            y = -1
+            for k in range(n):
+                g = buf[k]
+                if opp[g] == -1:
+                    x = _tgt(F, g)
+                if opp[prv(g)] == -1:
+                    y = _src(F, prv(g))
+            if x < 0 or y < 0:
+                continue
+            tx = P[x, 0] - P[y, 0]
+            ty = P[x, 1] - P[y, 1]
+            tz = P[x, 2] - P[y, 2]
+            tn = np.sqrt(tx * tx + ty * ty + tz * tz)
+            if tn == 0.0:
+                continue
+            tx /= tn
+            ty /= tn
+            tz /= tn
+            dx = 0.5 * (P[x, 0] + P[y, 0]) - P[v, 0]
+            dy = 0.5 * (P[x, 1] + P[y, 1]) - P[v, 1]
+            dz = 0.5 * (P[x, 2] + P[y, 2]) - P[v, 2]
+            s = lam * (tx * dx + ty * dy + tz * dz)
+            Q[v, 0] = P[v, 0] + s * tx
+            Q[v, 1] = P[v, 1] + s * ty
+            Q[v, 2] = P[v, 2] + s * tz
+        else:
+            sa = 0.0
+            cx = 0.0
+            cy = 0.0
+            cz = 0.0
+            nx = 0.0
+            ny = 0.0
+            nz = 0.0
+            for k in range(n):
+                g = buf[k]
+                x = _tgt(F, g)
+                y = _src(F, prv(g))
+                ux, uy, uz = _fnormal(P, v, x, y)
+                A = np.sqrt(ux * ux + uy * uy + uz * uz)
+                sa += A
+                cx += A * (P[v, 0] + P[x, 0] + P[y, 0])
+                cy += A * (P[v, 1] + P[x, 1] + P[y, 1])
+                cz += A * (P[v, 2] + P[x, 2] + P[y, 2])
+                nx += ux
+                ny += uy
+                nz += uz
+            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if sa == 0.0 or nn == 0.0:
+                continue
+            nx /= nn
+            ny /= nn
+            nz /= nn
+            dx = cx / (3.0 * sa) - P[v, 0]
+            dy = cy / (3.0 * sa) - P[v, 1]
+            dz = cz / (3.0 * sa) - P[v, 2]
+            dn = dx * nx + dy * ny + dz * nz
+            Q[v, 0] = P[v, 0] + lam * (dx - dn * nx)
+            Q[v, 1] = P[v, 1] + lam * (dy - dn * ny)
+            Q[v, 2] = P[v, 2] + lam * (dz - dn * nz)
+    nmoved = 0
+    for v in range(nV):
+        if Q[v, 0] == P[v, 0] and Q[v, 1] == P[v, 1] and Q[v, 2] == P[v, 2]:
+            continue
+        n = fan(v, opp, vhe, buf)
+        ok = True
+        for k in range(n):
+            g = buf[k]
+            x = _tgt(F, g)
+            y = _src(F, prv(g))
+            ox, oy, oz = _fnormal(P, v, x, y)
+            ux, uy, uz = _cross(P[x, 0] - Q[v, 0], P[x, 1] - Q[v, 1], P[x, 2] - Q[v, 2],
+                                P[y, 0] - Q[v, 0], P[y, 1] - Q[v, 1], P[y, 2] - Q[v, 2])
+            on = np.sqrt(ox * ox + oy * oy + oz * oz)
+            un = np.sqrt(ux * ux + uy * uy + uz * uz)
+            if ox * ux + oy * uy + oz * uz <= cos_min * on * un or un == 0.0:
+                ok = False
+                break
+        if ok:
+            P[v, 0] = Q[v, 0]
+            P[v, 1] = Q[v, 1]
+            P[v, 2] = Q[v, 2]
+            moved[v] = True
+            nmoved += 1
+    return nmoved
