@@ -144,3 +144,30 @@ def test_fused_shading_matches_torch_reference():
     (ref_img[:, :3] * wimg).sum().backward()
     torch.testing.assert_close(g_fused, V2.grad, atol=1e-4 * float(V2.grad.abs().max()), rtol=0)
     assert float(V2.grad.abs().max()) > 0.1
+
+
+def test_monolithic_cpu_render_matches_public_primitives():
+    """render_views' one-node CPU path == rasterize + torch shading + antialias (public API)."""
+    V, F = _torus()
+    cams = orbit_cameras([30, 55], [20, 200], 2.4, [50, 65])
+    lights = Lights(torch.tensor([[1.5, 2.0, 1.0], [-1.0, 2.0, -1.5]]), torch.tensor([5.0, 4.0]))
+    Vt = torch.tensor(V, dtype=torch.float32, requires_grad=True)
+    img, alpha = render_views(Vt, F, cams, lights, resolution=40, return_alpha=True)
+    w = torch.rand(2, 4, 40, 40, generator=torch.Generator().manual_seed(4))
+    ((img * w[:, :3]).sum() + (alpha * w[:, 3:]).sum()).backward()
+    V2 = torch.tensor(V, dtype=torch.float32, requires_grad=True)
+    Fl = torch.as_tensor(F).long()
+    vn, fn = vertex_normals(V2, Fl)
+    pos = clip(V2, cams.mvp)
+    tri = F.astype(np.int32)
+    r, _ = rasterize(pos, tri, (40, 40))
+    col = shade_torch(r, Fl, vn, V2, fn, cams.campos, lights.position, lights.power,
+                      torch.ones(3))
+    ref = antialias(col, r, pos, tri).flip(1).permute(0, 3, 1, 2)
+    # positions are projected in float64 here and in float32 by torch: 1e-5 slack
+    torch.testing.assert_close(img, ref[:, :3], atol=1e-5, rtol=0)
+    torch.testing.assert_close(alpha, ref[:, 3:], atol=1e-5, rtol=0)
+    (ref * w).sum().backward()
+    scale = float(V2.grad.abs().max())
+    assert scale > 0.1
+    torch.testing.assert_close(Vt.grad, V2.grad, atol=1e-4 * scale, rtol=0)

@@ -21,11 +21,15 @@ _W_EPS = 1e-9  # vertices with w below this are behind the eye: their triangles 
 @njit(parallel=True, cache=True, fastmath=False)
 def zbuffer_kernel(pos, tri, H, W, ids, depth):
     """Fill ``ids (B,H,W) int32`` (triangle index, -1 background) and ``depth (B,H,W) float64``
-    (z/w, +inf background) by a nearest-z/w test. Inclusive edges, no culling, z/w clipped to
+    (z/w, +inf background; both are initialised here) by a nearest-z/w test. Inclusive edges, no culling, z/w clipped to
     [-1, 1]; on exact depth ties the lower triangle index wins."""
     B = pos.shape[0]
     F = tri.shape[0]
     for b in prange(B):
+        for py in range(H):
+            for px in range(W):
+                ids[b, py, px] = -1
+                depth[b, py, px] = np.inf
         for f in range(F):
             i0 = tri[f, 0]
             i1 = tri[f, 1]
@@ -80,7 +84,7 @@ def zbuffer_kernel(pos, tri, H, W, ids, depth):
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def rast_from_ids_kernel(pos, tri, ids, rast, rast_db):
+def rast_from_ids_kernel(pos, tri, ids, rast, rast_db, with_db):
     """Per pixel with a triangle: perspective-correct barycentrics from clip-space edge functions
     at the pixel centre (nvdiffrast's formula), z/w, id+1, and the pixel-space derivatives
     (du/dX, du/dY, dv/dX, dv/dY). ``rast``/``rast_db`` (B,H,W,4) float32 must be zeroed."""
@@ -113,16 +117,6 @@ def rast_from_ids_kernel(pos, tri, ids, rast, rast_db):
                     s = 1e-30
                 u = a0 / s
                 v = a1 / s
-                # derivatives w.r.t. the NDC pixel centre, then to pixels (dfx/dX = 2/W)
-                da0x = -w1 * q2y + w2 * q1y; da0y = -w2 * q1x + w1 * q2x
-                da1x = -w2 * q0y + w0 * q2y; da1y = -w0 * q2x + w2 * q0x
-                da2x = -w0 * q1y + w1 * q0y; da2y = -w1 * q0x + w0 * q1x
-                dsx = da0x + da1x + da2x
-                dsy = da0y + da1y + da2y
-                dudx = (da0x - u * dsx) / s * (2.0 / W)
-                dudy = (da0y - u * dsy) / s * (2.0 / H)
-                dvdx = (da1x - v * dsx) / s * (2.0 / W)
-                dvdy = (da1y - v * dsy) / s * (2.0 / H)
                 # forward clamp (the backward is straight-through, as in nvdiffrast)
                 uc = min(max(u, 0.0), 1.0)
                 vc = min(max(v, 0.0), 1.0)
@@ -139,6 +133,18 @@ def rast_from_ids_kernel(pos, tri, ids, rast, rast_db):
                 rast[b, py, px, 1] = vc
                 rast[b, py, px, 2] = zw
                 rast[b, py, px, 3] = f + 1
+                if not with_db:
+                    continue
+                # derivatives w.r.t. the NDC pixel centre, then to pixels (dfx/dX = 2/W)
+                da0x = -w1 * q2y + w2 * q1y; da0y = -w2 * q1x + w1 * q2x
+                da1x = -w2 * q0y + w0 * q2y; da1y = -w0 * q2x + w2 * q0x
+                da2x = -w0 * q1y + w1 * q0y; da2y = -w1 * q0x + w0 * q1x
+                dsx = da0x + da1x + da2x
+                dsy = da0y + da1y + da2y
+                dudx = (da0x - u * dsx) / s * (2.0 / W)
+                dudy = (da0y - u * dsy) / s * (2.0 / H)
+                dvdx = (da1x - v * dsx) / s * (2.0 / W)
+                dvdy = (da1y - v * dsy) / s * (2.0 / H)
                 rast_db[b, py, px, 0] = dudx
                 rast_db[b, py, px, 1] = dudy
                 rast_db[b, py, px, 2] = dvdx
@@ -148,7 +154,8 @@ def rast_from_ids_kernel(pos, tri, ids, rast, rast_db):
 @njit(parallel=True, cache=True, fastmath=False)
 def rast_backward_kernel(pos, tri, ids, grad_uv, grad_pos):
     """Scatter d loss/d(u,v) of every covered pixel into ``grad_pos (B,V,4) float64`` (x, y, w;
-    z gets nothing), holding the triangle id and the pixel fixed. ``grad_uv`` is (B,H,W,2)."""
+    z gets nothing), holding the triangle id and the pixel fixed. ``grad_uv`` is (B,H,W,C>=2)
+    (channels 0 and 1 are read: the rast gradient itself can be passed)."""
     B, H, W = ids.shape
     for b in prange(B):
         for py in range(H):
@@ -207,14 +214,26 @@ def rast_backward_kernel(pos, tri, ids, grad_uv, grad_pos):
 _AA_TOL = 1.0 / 16.0  # how far (in pixels) beyond the pixel segment a crossing is still accepted
 
 
+@njit(parallel=True, cache=True, fastmath=False)
+def screen_kernel(pos, H, W, scr):
+    """``scr (B,V,3) float64`` = (sx, sy, w) of every vertex (sx, sy undefined where w <= 0)."""
+    B, V, _ = pos.shape
+    for b in prange(B):
+        for i in range(V):
+            w = np.float64(pos[b, i, 3])
+            ww = w if w > _W_EPS else 1.0
+            scr[b, i, 0] = (pos[b, i, 0] / ww + 1.0) * 0.5 * W
+            scr[b, i, 1] = (pos[b, i, 1] / ww + 1.0) * 0.5 * H
+            scr[b, i, 2] = w
+
+
 @njit(cache=True, inline="always")
-def _screen(pos, b, i, H, W):
-    w = np.float64(pos[b, i, 3])
-    return (pos[b, i, 0] / w + 1.0) * 0.5 * W, (pos[b, i, 1] / w + 1.0) * 0.5 * H, w
+def _screen(scr, b, i):
+    return scr[b, i, 0], scr[b, i, 1], scr[b, i, 2]
 
 
 @njit(cache=True)
-def _find_edge(pos, tri, opp, b, t, H, W, horizontal, c_across, o_along, dirsign):
+def _find_edge(scr, tri, opp, b, t, horizontal, c_across, o_along, dirsign):
     """For occluder triangle ``t`` find the silhouette edge crossing the segment between the
     two pixel centres. ``c_across`` is the segment's fixed coordinate (y for a horizontal pair),
     ``o_along`` the outside pixel centre's moving coordinate, ``dirsign`` +1 if the occluder's
@@ -224,8 +243,8 @@ def _find_edge(pos, tri, opp, b, t, H, W, horizontal, c_across, o_along, dirsign
         ia = tri[t, (k + 1) % 3]
         ib = tri[t, (k + 2) % 3]
         ic = tri[t, k]
-        ax, ay, aw = _screen(pos, b, ia, H, W)
-        bx, by, bw = _screen(pos, b, ib, H, W)
+        ax, ay, aw = _screen(scr, b, ia)
+        bx, by, bw = _screen(scr, b, ib)
         if horizontal:
             a_al = ax; a_ac = ay; b_al = bx; b_ac = by
         else:
@@ -242,11 +261,9 @@ def _find_edge(pos, tri, opp, b, t, H, W, horizontal, c_across, o_along, dirsign
         # silhouette: boundary edge, or the neighbour's far vertex on the same side as ours
         o = opp[t, k]
         if o >= 0:
-            ow = np.float64(pos[b, o, 3])
+            ox, oy, ow = _screen(scr, b, o)
             if ow > _W_EPS:
-                cx, cy, cw = _screen(pos, b, ic, H, W)
-                ox = (pos[b, o, 0] / ow + 1.0) * 0.5 * W
-                oy = (pos[b, o, 1] / ow + 1.0) * 0.5 * H
+                cx, cy, cw = _screen(scr, b, ic)
                 ex = bx - ax
                 ey = by - ay
                 sc = ex * (cy - ay) - ey * (cx - ax)
@@ -258,7 +275,7 @@ def _find_edge(pos, tri, opp, b, t, H, W, horizontal, c_across, o_along, dirsign
 
 
 @njit(cache=True)
-def _pair(pos, tri, opp, rast, b, p0y, p0x, p1y, p1x, H, W, horizontal):
+def _pair(scr, tri, opp, rast, b, p0y, p0x, p1y, p1x, horizontal):
     """Classify one neighbour pair. Returns (ok, tpix_y, tpix_x, opix_y, opix_x, t, k, d)."""
     id0 = int(rast[b, p0y, p0x, 3])
     id1 = int(rast[b, p1y, p1x, 3])
@@ -277,7 +294,7 @@ def _pair(pos, tri, opp, rast, b, p0y, p0x, p1y, p1x, H, W, horizontal):
         t = id1 - 1; ty = p1y; tx = p1x; oy = p0y; ox = p0x
         dirsign = 1.0
     i0 = tri[t, 0]; i1 = tri[t, 1]; i2 = tri[t, 2]
-    if pos[b, i0, 3] <= _W_EPS or pos[b, i1, 3] <= _W_EPS or pos[b, i2, 3] <= _W_EPS:
+    if scr[b, i0, 2] <= _W_EPS or scr[b, i1, 2] <= _W_EPS or scr[b, i2, 2] <= _W_EPS:
         return False, 0, 0, 0, 0, 0, 0, 0.0
     if horizontal:
         c_across = oy + 0.5
@@ -285,18 +302,25 @@ def _pair(pos, tri, opp, rast, b, p0y, p0x, p1y, p1x, H, W, horizontal):
     else:
         c_across = ox + 0.5
         o_along = oy + 0.5
-    k, d = _find_edge(pos, tri, opp, b, t, H, W, horizontal, c_across, o_along, dirsign)
+    k, d = _find_edge(scr, tri, opp, b, t, horizontal, c_across, o_along, dirsign)
     if k < 0:
         return False, 0, 0, 0, 0, 0, 0, 0.0
     return True, ty, tx, oy, ox, t, k, d
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def aa_forward_kernel(color, rast, pos, tri, opp, out):
-    """``out`` must be a copy of ``color`` (B,H,W,C) float32; adds the analytic coverage blend.
-    Returns nothing; the number of modified pairs is not needed by the backward (it rescans)."""
+def aa_forward_kernel(color, rast, scr, tri, opp, out, flip_chw):
+    """Write ``color`` (B,H,W,C) float32 plus the analytic coverage blend into ``out``: (B,H,W,C)
+    or, with ``flip_chw``, (B,C,H,W) with rows flipped (top row first). The backward rescans."""
     B, H, W, C = color.shape
     for b in prange(B):
+        for py in range(H):
+            for px in range(W):
+                for c in range(C):
+                    if flip_chw:
+                        out[b, c, H - 1 - py, px] = color[b, py, px, c]
+                    else:
+                        out[b, py, px, c] = color[b, py, px, c]
         for py in range(H):
             for px in range(W):
                 for dirn in range(2):
@@ -310,8 +334,8 @@ def aa_forward_kernel(color, rast, pos, tri, opp, out):
                         qy = py + 1; qx = px; horizontal = False
                     if rast[b, py, px, 3] == rast[b, qy, qx, 3]:
                         continue
-                    ok, ty, tx, oy, ox, t, k, d = _pair(pos, tri, opp, rast, b, py, px, qy, qx,
-                                                        H, W, horizontal)
+                    ok, ty, tx, oy, ox, t, k, d = _pair(scr, tri, opp, rast, b, py, px, qy, qx,
+                                                        horizontal)
                     if not ok:
                         continue
                     alpha = 0.5 - min(max(d, 0.0), 1.0)
@@ -320,16 +344,29 @@ def aa_forward_kernel(color, rast, pos, tri, opp, out):
                     else:
                         my = ty; mx = tx
                     for c in range(C):
-                        out[b, my, mx, c] += alpha * (color[b, ty, tx, c] - color[b, oy, ox, c])
+                        delta = alpha * (color[b, ty, tx, c] - color[b, oy, ox, c])
+                        if flip_chw:
+                            out[b, c, H - 1 - my, mx] += delta
+                        else:
+                            out[b, my, mx, c] += delta
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def aa_backward_kernel(color, rast, pos, tri, opp, grad_out, grad_color, grad_pos, boost):
-    """Rescan the pairs of the forward. ``grad_color`` must be a copy of ``grad_out``;
-    ``grad_pos (B,V,4) float64`` zeroed. Position gradients reach x, y, w of the chosen edge's
-    two vertices and vanish where the crossing is clamped (|alpha| = 0.5)."""
+def aa_backward_kernel(color, rast, pos, scr, tri, opp, grad_out, grad_color, grad_pos, boost,
+                       flip_chw):
+    """Rescan the pairs of the forward. ``grad_out`` has the layout of the forward's ``out``;
+    ``grad_color`` (B,H,W,C) float32 is filled here; ``grad_pos (B,V,4) float64`` zeroed.
+    Position gradients reach x, y, w of the chosen edge's two vertices and vanish where the
+    crossing is clamped (|alpha| = 0.5)."""
     B, H, W, C = color.shape
     for b in prange(B):
+        for py in range(H):
+            for px in range(W):
+                for c in range(C):
+                    if flip_chw:
+                        grad_color[b, py, px, c] = grad_out[b, c, H - 1 - py, px]
+                    else:
+                        grad_color[b, py, px, c] = grad_out[b, py, px, c]
         for py in range(H):
             for px in range(W):
                 for dirn in range(2):
@@ -343,8 +380,8 @@ def aa_backward_kernel(color, rast, pos, tri, opp, grad_out, grad_color, grad_po
                         qy = py + 1; qx = px; horizontal = False
                     if rast[b, py, px, 3] == rast[b, qy, qx, 3]:
                         continue
-                    ok, ty, tx, oy, ox, t, k, d = _pair(pos, tri, opp, rast, b, py, px, qy, qx,
-                                                        H, W, horizontal)
+                    ok, ty, tx, oy, ox, t, k, d = _pair(scr, tri, opp, rast, b, py, px, qy, qx,
+                                                        horizontal)
                     if not ok:
                         continue
                     alpha = 0.5 - min(max(d, 0.0), 1.0)
@@ -354,7 +391,10 @@ def aa_backward_kernel(color, rast, pos, tri, opp, grad_out, grad_color, grad_po
                         my = ty; mx = tx
                     galpha = 0.0
                     for c in range(C):
-                        g = np.float64(grad_out[b, my, mx, c])
+                        if flip_chw:
+                            g = np.float64(grad_out[b, c, H - 1 - my, mx])
+                        else:
+                            g = np.float64(grad_out[b, my, mx, c])
                         grad_color[b, ty, tx, c] += alpha * g
                         grad_color[b, oy, ox, c] -= alpha * g
                         galpha += g * (color[b, ty, tx, c] - color[b, oy, ox, c])
@@ -365,8 +405,8 @@ def aa_backward_kernel(color, rast, pos, tri, opp, grad_out, grad_color, grad_po
                     gX = -galpha * dirsign * boost
                     ia = tri[t, (k + 1) % 3]
                     ib = tri[t, (k + 2) % 3]
-                    ax, ay, aw = _screen(pos, b, ia, H, W)
-                    bx, by, bw = _screen(pos, b, ib, H, W)
+                    ax, ay, aw = _screen(scr, b, ia)
+                    bx, by, bw = _screen(scr, b, ib)
                     if horizontal:
                         a_al = ax; a_ac = ay; b_al = bx; b_ac = by
                         c_ac = oy + 0.5

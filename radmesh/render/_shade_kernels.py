@@ -84,8 +84,8 @@ def shade_forward_kernel(rast, tri, N, P, G, campos, lightpos, power, albedo, us
 @njit(parallel=True, cache=True, fastmath=False)
 def shade_backward_kernel(rast, tri, N, P, G, campos, lightpos, power, grad_out,
                           grad_uv, gN, gP, gG):
-    """Gradients of the gray-albedo shading. ``grad_out`` (B,H,W,4); writes ``grad_uv``
-    (B,H,W,2) and accumulates ``gN``/``gP`` (B,V,3), ``gG`` (B,F,3), all float64 zeroed."""
+    """Gradients of the gray-albedo shading. ``grad_out`` (B,H,W,4); writes channels 0, 1 of
+    ``grad_uv`` (B,H,W,C>=2, zeroed) and accumulates ``gN``/``gP`` (B,V,3), ``gG`` (B,F,3), all float64 zeroed."""
     B, H, W, _ = rast.shape
     inv_pi = 1.0 / math.pi
     for b in prange(B):
@@ -182,3 +182,90 @@ def shade_backward_kernel(rast, tri, N, P, G, campos, lightpos, power, grad_out,
                     gv += gq * (P[i1, c] - P[i2, c])
                 grad_uv[b, py, px, 0] = gu
                 grad_uv[b, py, px, 1] = gv
+
+
+@njit(cache=True, fastmath=False)
+def normals_forward_kernel(V, F, vn, fn, vsum_len, fn_len):
+    """Unit area-weighted vertex normals ``vn`` (V,3) and unit face normals ``fn`` (F,3)
+    (degenerate → (0,0,1)); also the norms needed by the backward."""
+    nv = V.shape[0]
+    acc = np.zeros((nv, 3))
+    for f in range(F.shape[0]):
+        i0 = F[f, 0]; i1 = F[f, 1]; i2 = F[f, 2]
+        e1x = V[i1, 0] - V[i0, 0]; e1y = V[i1, 1] - V[i0, 1]; e1z = V[i1, 2] - V[i0, 2]
+        e2x = V[i2, 0] - V[i0, 0]; e2y = V[i2, 1] - V[i0, 1]; e2z = V[i2, 2] - V[i0, 2]
+        cx = e1y * e2z - e1z * e2y
+        cy = e1z * e2x - e1x * e2z
+        cz = e1x * e2y - e1y * e2x
+        for i in (i0, i1, i2):
+            acc[i, 0] += cx; acc[i, 1] += cy; acc[i, 2] += cz
+        ln = math.sqrt(cx * cx + cy * cy + cz * cz)
+        fn_len[f] = ln
+        if ln > 1e-20:
+            fn[f, 0] = cx / ln; fn[f, 1] = cy / ln; fn[f, 2] = cz / ln
+        else:
+            fn[f, 0] = 0.0; fn[f, 1] = 0.0; fn[f, 2] = 1.0
+    for i in range(nv):
+        ln = math.sqrt(acc[i, 0] ** 2 + acc[i, 1] ** 2 + acc[i, 2] ** 2)
+        vsum_len[i] = ln
+        if ln > 1e-20:
+            vn[i, 0] = acc[i, 0] / ln; vn[i, 1] = acc[i, 1] / ln; vn[i, 2] = acc[i, 2] / ln
+        else:
+            vn[i, 0] = 0.0; vn[i, 1] = 0.0; vn[i, 2] = 1.0
+
+
+@njit(cache=True, fastmath=False)
+def normals_backward_kernel(V, F, vn, fn, vsum_len, fn_len, g_vn, g_fn, g_V):
+    """Backward of :func:`normals_forward_kernel`; accumulates into ``g_V`` (V,3) float64."""
+    nv = V.shape[0]
+    gs = np.zeros((nv, 3))
+    for i in range(nv):
+        ln = vsum_len[i]
+        if ln > 1e-20:
+            d = vn[i, 0] * g_vn[i, 0] + vn[i, 1] * g_vn[i, 1] + vn[i, 2] * g_vn[i, 2]
+            for c in range(3):
+                gs[i, c] = (g_vn[i, c] - vn[i, c] * d) / ln
+    for f in range(F.shape[0]):
+        i0 = F[f, 0]; i1 = F[f, 1]; i2 = F[f, 2]
+        gcx = gs[i0, 0] + gs[i1, 0] + gs[i2, 0]
+        gcy = gs[i0, 1] + gs[i1, 1] + gs[i2, 1]
+        gcz = gs[i0, 2] + gs[i1, 2] + gs[i2, 2]
+        ln = fn_len[f]
+        if ln > 1e-20:
+            d = fn[f, 0] * g_fn[f, 0] + fn[f, 1] * g_fn[f, 1] + fn[f, 2] * g_fn[f, 2]
+            gcx += (g_fn[f, 0] - fn[f, 0] * d) / ln
+            gcy += (g_fn[f, 1] - fn[f, 1] * d) / ln
+            gcz += (g_fn[f, 2] - fn[f, 2] * d) / ln
+        e1x = V[i1, 0] - V[i0, 0]; e1y = V[i1, 1] - V[i0, 1]; e1z = V[i1, 2] - V[i0, 2]
+        e2x = V[i2, 0] - V[i0, 0]; e2y = V[i2, 1] - V[i0, 1]; e2z = V[i2, 2] - V[i0, 2]
+        # c = e1 x e2: g_e1 = e2 x g_c, g_e2 = g_c x e1
+        g1x = e2y * gcz - e2z * gcy; g1y = e2z * gcx - e2x * gcz; g1z = e2x * gcy - e2y * gcx
+        g2x = gcy * e1z - gcz * e1y; g2y = gcz * e1x - gcx * e1z; g2z = gcx * e1y - gcy * e1x
+        g_V[i1, 0] += g1x; g_V[i1, 1] += g1y; g_V[i1, 2] += g1z
+        g_V[i2, 0] += g2x; g_V[i2, 1] += g2y; g_V[i2, 2] += g2z
+        g_V[i0, 0] -= g1x + g2x; g_V[i0, 1] -= g1y + g2y; g_V[i0, 2] -= g1z + g2z
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def project_kernel(V, mvp, pos):
+    """``pos[b, i] = mvp[b] @ [V[i], 1]`` as float32 (B,V,4); V (V,3) float64, mvp (B,4,4)."""
+    B = mvp.shape[0]
+    for b in prange(B):
+        for i in range(V.shape[0]):
+            for r in range(4):
+                pos[b, i, r] = (mvp[b, r, 0] * V[i, 0] + mvp[b, r, 1] * V[i, 1]
+                                + mvp[b, r, 2] * V[i, 2] + mvp[b, r, 3])
+
+
+@njit(cache=True, fastmath=False)
+def project_backward_kernel(grad_pos, mvp, gV):
+    """``gV[i, c] += Σ_b Σ_r grad_pos[b, i, r] · mvp[b, r, c]`` (c < 3)."""
+    B = mvp.shape[0]
+    for b in range(B):
+        for i in range(gV.shape[0]):
+            for r in range(4):
+                g = grad_pos[b, i, r]
+                if g != 0.0:
+                    gV[i, 0] += g * mvp[b, r, 0]
+                    gV[i, 1] += g * mvp[b, r, 1]
+                    gV[i, 2] += g * mvp[b, r, 2]

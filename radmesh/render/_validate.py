@@ -18,7 +18,7 @@ def check_pos(pos: torch.Tensor, name: str = "pos") -> None:
                           f"{tuple(pos.shape)}")
     if pos.dtype != torch.float32:
         raise RenderError(f"{name} must be float32, got {pos.dtype}")
-    if not bool(torch.isfinite(pos.detach()).all()):
+    if not np.isfinite(pos.detach().cpu().numpy()).all():
         raise RenderError(f"{name} contains NaN or infinite coordinates; check the vertices and "
                           "the camera matrices")
 

@@ -21,27 +21,32 @@ from radmesh.render.backend import resolve_backend
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
 
 
-class _AntialiasCPU(torch.autograd.Function):
+class AntialiasCPU(torch.autograd.Function):
+    """Numba antialias. ``flip_chw=True`` (used by ``render_views``) returns (B,C,H,W) with the
+    rows flipped to top-down, saving a flip and a permute copy of the image."""
+
     @staticmethod
-    def forward(ctx, color, pos, rast_np, tri_np, opp, boost):
+    def forward(ctx, color, pos, rast_np, tri_np, opp, boost, flip_chw=False):
         c = np.ascontiguousarray(color.detach().numpy(), dtype=np.float32)
         p = pos.detach().contiguous().numpy()
-        out = c.copy()
-        if tri_np.shape[0]:
-            K.aa_forward_kernel(c, rast_np, p, tri_np, opp, out)
-        ctx.c, ctx.p, ctx.rast, ctx.tri, ctx.opp, ctx.boost = c, p, rast_np, tri_np, opp, boost
+        B, H, W, C = c.shape
+        scr = np.empty((B, p.shape[1], 3), dtype=np.float64)
+        K.screen_kernel(p, H, W, scr)
+        out = np.empty((B, C, H, W) if flip_chw else (B, H, W, C), dtype=np.float32)
+        K.aa_forward_kernel(c, rast_np, scr, tri_np, opp, out, flip_chw)
+        ctx.c, ctx.p, ctx.scr, ctx.rast, ctx.tri, ctx.opp = c, p, scr, rast_np, tri_np, opp
+        ctx.boost, ctx.flip_chw = boost, flip_chw
         return torch.from_numpy(out)
 
     @staticmethod
     def backward(ctx, grad_out):
         g = np.ascontiguousarray(grad_out.detach().numpy(), dtype=np.float32)
-        grad_color = g.copy()
+        grad_color = np.empty(ctx.c.shape, dtype=np.float32)
         grad_pos = np.zeros(ctx.p.shape, dtype=np.float64)
-        if ctx.tri.shape[0]:
-            K.aa_backward_kernel(ctx.c, ctx.rast, ctx.p, ctx.tri, ctx.opp, g, grad_color,
-                                 grad_pos, float(ctx.boost))
+        K.aa_backward_kernel(ctx.c, ctx.rast, ctx.p, ctx.scr, ctx.tri, ctx.opp, g, grad_color,
+                             grad_pos, float(ctx.boost), ctx.flip_chw)
         return (torch.from_numpy(grad_color), torch.from_numpy(grad_pos).to(torch.float32), None,
-                None, None, None)
+                None, None, None, None)
 
 
 def antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri,
@@ -89,6 +94,6 @@ def antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri,
                             pos_gradient_boost=pos_gradient_boost)
     device = color.device
     rast_np = np.ascontiguousarray(rast.detach().cpu().numpy(), dtype=np.float32)
-    out = _AntialiasCPU.apply(color.float().cpu(), pos.cpu(), rast_np, tri_np,
+    out = AntialiasCPU.apply(color.float().cpu(), pos.cpu(), rast_np, tri_np,
                               topology_hash.opposite, float(pos_gradient_boost))
     return out.to(device) if device.type != "cpu" else out

@@ -16,25 +16,27 @@ def visibility_cpu(pos: np.ndarray, tri: np.ndarray, H: int, W: int) -> np.ndarr
     ``pos`` (B,V,4) float32 clip space, ``tri`` (F,3) int32. Row 0 is the bottom row.
     """
     B = pos.shape[0]
-    ids = np.full((B, H, W), -1, dtype=np.int32)
-    depth = np.full((B, H, W), np.inf, dtype=np.float64)
-    if tri.shape[0]:
-        K.zbuffer_kernel(np.ascontiguousarray(pos, dtype=np.float32), tri, H, W, ids, depth)
+    if not tri.shape[0]:
+        return np.full((B, H, W), -1, dtype=np.int32)
+    ids = np.empty((B, H, W), dtype=np.int32)
+    depth = np.empty((B, H, W), dtype=np.float64)
+    K.zbuffer_kernel(np.ascontiguousarray(pos, dtype=np.float32), tri, H, W, ids, depth)
     return ids
 
 
-class _RasterizeCPU(torch.autograd.Function):
-    """Forward: numba z-buffer, then per-pixel barycentrics. Backward: d(u,v)/d(pos) scatter."""
+class RasterizeCPU(torch.autograd.Function):
+    """Forward: numba z-buffer, then per-pixel barycentrics. Backward: d(u,v)/d(pos) scatter.
+    ``with_db=False`` (used by ``render_views``) skips the pixel derivatives (zeros)."""
 
     @staticmethod
-    def forward(ctx, pos, tri_np, H, W):
+    def forward(ctx, pos, tri_np, H, W, with_db=True):
         p = pos.detach().contiguous().numpy()
         ids = visibility_cpu(p, tri_np, H, W)
         B = p.shape[0]
         rast = np.zeros((B, H, W, 4), dtype=np.float32)
-        rast_db = np.zeros((B, H, W, 4), dtype=np.float32)
+        rast_db = np.zeros((B, H, W, 4) if with_db else (B, 1, 1, 4), dtype=np.float32)
         if tri_np.shape[0]:
-            K.rast_from_ids_kernel(p, tri_np, ids, rast, rast_db)
+            K.rast_from_ids_kernel(p, tri_np, ids, rast, rast_db, with_db)
         ctx.save_for_backward(pos)
         ctx.tri = tri_np
         ctx.ids = ids
@@ -47,10 +49,10 @@ class _RasterizeCPU(torch.autograd.Function):
         (pos,) = ctx.saved_tensors
         grad_pos = np.zeros(tuple(pos.shape), dtype=np.float64)
         if grad_rast is not None and ctx.tri.shape[0]:
-            guv = np.ascontiguousarray(grad_rast[..., :2].detach().numpy(), dtype=np.float32)
+            guv = np.ascontiguousarray(grad_rast.detach().numpy(), dtype=np.float32)
             K.rast_backward_kernel(pos.detach().contiguous().numpy(), ctx.tri, ctx.ids, guv,
                                    grad_pos)
-        return torch.from_numpy(grad_pos).to(torch.float32), None, None, None
+        return torch.from_numpy(grad_pos).to(torch.float32), None, None, None, None
 
 
 def rasterize(pos: torch.Tensor, tri, resolution=(512, 512), *, backend: str = "auto",
@@ -89,7 +91,7 @@ def rasterize(pos: torch.Tensor, tri, resolution=(512, 512), *, backend: str = "
                             grad_db=grad_db)
     tri_np = check_tri(tri, pos.shape[1])
     device = pos.device
-    rast, rast_db = _RasterizeCPU.apply(pos.cpu(), tri_np, H, W)
+    rast, rast_db = RasterizeCPU.apply(pos.cpu(), tri_np, H, W)
     if device.type != "cpu":
         rast, rast_db = rast.to(device), rast_db.to(device)
     return rast, rast_db

@@ -15,12 +15,13 @@ import torch
 from radmesh.errors import RenderError
 from radmesh.render._validate import check_resolution, check_tri
 from radmesh.render import _shade_kernels as SK
-from radmesh.render.antialias import antialias
+from radmesh.render.antialias import AntialiasCPU, antialias
 from radmesh.render.backend import resolve_backend
 from radmesh.render.cameras import Cameras
 from radmesh.render.interpolate import interpolate_pixels
 from radmesh.render.lights import Lights, default_lights
-from radmesh.render.rasterize import rasterize
+from radmesh.render import _kernels as K
+from radmesh.render.rasterize import RasterizeCPU, rasterize, visibility_cpu
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
 
 ALBEDO = 0.5
@@ -43,6 +44,94 @@ def vertex_normals(V: torch.Tensor, F: torch.Tensor) -> tuple[torch.Tensor, torc
     return unit(vn), unit(fn)
 
 
+class _NormalsCPU(torch.autograd.Function):
+    """Numba vertex + face normals (same maths as :func:`vertex_normals`)."""
+
+    @staticmethod
+    def forward(ctx, V, tri_np):
+        Vn = np.ascontiguousarray(V.detach().numpy(), dtype=np.float64)
+        vn = np.empty_like(Vn)
+        fn = np.empty((tri_np.shape[0], 3))
+        vl = np.empty(Vn.shape[0])
+        fl = np.empty(tri_np.shape[0])
+        SK.normals_forward_kernel(Vn, tri_np, vn, fn, vl, fl)
+        ctx.arrs = (Vn, tri_np, vn, fn, vl, fl)
+        return (torch.from_numpy(vn).to(torch.float32), torch.from_numpy(fn).to(torch.float32))
+
+    @staticmethod
+    def backward(ctx, g_vn, g_fn):
+        Vn, tri_np, vn, fn, vl, fl = ctx.arrs
+        gv = np.zeros_like(Vn)
+        z = np.zeros
+        a = np.ascontiguousarray(g_vn.numpy(), np.float64) if g_vn is not None else z(vn.shape)
+        b = np.ascontiguousarray(g_fn.numpy(), np.float64) if g_fn is not None else z(fn.shape)
+        SK.normals_backward_kernel(Vn, tri_np, vn, fn, vl, fl, a, b, gv)
+        return torch.from_numpy(gv).to(torch.float32), None
+
+
+class _RenderCPU(torch.autograd.Function):
+    """The whole gray-albedo CPU render as one autograd node: normals → projection → z-buffer →
+    barycentrics → fused shading → antialias, forward and backward in numba. Only the vertices
+    get a gradient. Returns ``rgb`` (n,3,H,W) and ``alpha`` (n,1,H,W), top row first."""
+
+    @staticmethod
+    def forward(ctx, V, tri_np, opp, mvp, campos, lpos, lpow, bg, H, W):
+        f32 = np.float32
+        Vd = np.ascontiguousarray(V.detach().numpy(), dtype=np.float64)
+        M = np.ascontiguousarray(mvp.detach().numpy(), dtype=np.float64)
+        c, lp, pw, bgn = (np.ascontiguousarray(x.detach().numpy(), dtype=f32)
+                          for x in (campos, lpos, lpow, bg))
+        B, nv, nf = M.shape[0], Vd.shape[0], tri_np.shape[0]
+        vn = np.empty_like(Vd)
+        fn = np.empty((nf, 3))
+        vl, fl = np.empty(nv), np.empty(nf)
+        SK.normals_forward_kernel(Vd, tri_np, vn, fn, vl, fl)
+        pos = np.empty((B, nv, 4), dtype=f32)
+        SK.project_kernel(Vd, M, pos)
+        ids = visibility_cpu(pos, tri_np, H, W)
+        rast = np.zeros((B, H, W, 4), dtype=f32)
+        K.rast_from_ids_kernel(pos, tri_np, ids, rast, np.zeros((B, 1, 1, 4), f32), False)
+        N, P, G = vn.astype(f32), Vd.astype(f32), fn.astype(f32)
+        color = np.empty((B, H, W, 4), dtype=f32)
+        SK.shade_forward_kernel(rast, tri_np, N, P, G, c, lp, pw, np.zeros((1, 3), f32), False,
+                                bgn, color)
+        scr = np.empty((B, nv, 3))
+        K.screen_kernel(pos, H, W, scr)
+        out = np.empty((B, 4, H, W), dtype=f32)
+        K.aa_forward_kernel(color, rast, scr, tri_np, opp, out, True)
+        ctx.arrs = (Vd, tri_np, opp, M, c, lp, pw, vn, fn, vl, fl, pos, ids, rast, N, P, G,
+                    color, scr)
+        rgb = np.ascontiguousarray(out[:, :3])
+        alpha = np.ascontiguousarray(out[:, 3:])
+        return torch.from_numpy(rgb), torch.from_numpy(alpha)
+
+    @staticmethod
+    def backward(ctx, g_rgb, g_alpha):
+        (Vd, tri_np, opp, M, c, lp, pw, vn, fn, vl, fl, pos, ids, rast, N, P, G, color,
+         scr) = ctx.arrs
+        B, H, W, _ = rast.shape
+        g = np.zeros((B, 4, H, W), dtype=np.float32)
+        if g_rgb is not None:
+            g[:, :3] = g_rgb.numpy()
+        if g_alpha is not None:
+            g[:, 3:] = g_alpha.numpy()
+        grad_color = np.empty((B, H, W, 4), dtype=np.float32)
+        grad_pos = np.zeros(pos.shape, dtype=np.float64)
+        K.aa_backward_kernel(color, rast, pos, scr, tri_np, opp, g, grad_color, grad_pos, 1.0,
+                             True)
+        grad_rast = np.zeros((B, H, W, 4), dtype=np.float32)
+        gN = np.zeros((B,) + N.shape)
+        gP = np.zeros((B,) + P.shape)
+        gG = np.zeros((B,) + G.shape)
+        SK.shade_backward_kernel(rast, tri_np, N, P, G, c, lp, pw, grad_color, grad_rast, gN, gP,
+                                 gG)
+        K.rast_backward_kernel(pos, tri_np, ids, grad_rast, grad_pos)
+        gV = gP.sum(0)
+        SK.project_backward_kernel(grad_pos, M, gV)
+        SK.normals_backward_kernel(Vd, tri_np, vn, fn, vl, fl, gN.sum(0), gG.sum(0), gV)
+        return (torch.from_numpy(gV.astype(np.float32)),) + (None,) * 9
+
+
 def _as_vertices(vertices) -> torch.Tensor:
     if isinstance(vertices, torch.Tensor):
         v = vertices if vertices.dtype == torch.float32 else vertices.to(torch.float32)
@@ -50,8 +139,9 @@ def _as_vertices(vertices) -> torch.Tensor:
         v = torch.as_tensor(np.asarray(vertices, dtype=np.float32))
     if v.ndim != 2 or v.shape[1] != 3:
         raise RenderError(f"vertices must have shape (V,3), got {tuple(v.shape)}")
-    if not bool(torch.isfinite(v.detach()).all()):
-        bad = torch.nonzero(~torch.isfinite(v.detach()).all(dim=1)).flatten()[:5].tolist()
+    vn = v.detach().cpu().numpy()
+    if not np.isfinite(vn).all():
+        bad = np.flatnonzero(~np.isfinite(vn).all(axis=1))[:5].tolist()
         raise RenderError(f"vertices contain NaN or infinite coordinates (first bad vertex "
                           f"indices: {bad}); the geometry diverged or the input is corrupt")
     return v
@@ -116,12 +206,10 @@ class _ShadeCPU(torch.autograd.Function):
         B, H, W, _ = r.shape
         g = np.ascontiguousarray(grad_out.detach().numpy(), dtype=np.float32)
         grad_rast = np.zeros((B, H, W, 4), dtype=np.float32)
-        guv = np.zeros((B, H, W, 2), dtype=np.float32)
         gN = np.zeros((B,) + N.shape, dtype=np.float64)
         gP = np.zeros((B,) + P.shape, dtype=np.float64)
         gG = np.zeros((B,) + G.shape, dtype=np.float64)
-        SK.shade_backward_kernel(r, tri_np, N, P, G, c, lp, pw, g, guv, gN, gP, gG)
-        grad_rast[..., :2] = guv
+        SK.shade_backward_kernel(r, tri_np, N, P, G, c, lp, pw, g, grad_rast, gN, gP, gG)
         f32 = torch.float32
         return (torch.from_numpy(grad_rast), torch.from_numpy(gN.sum(0)).to(f32),
                 torch.from_numpy(gP.sum(0)).to(f32), torch.from_numpy(gG.sum(0)).to(f32),
@@ -157,21 +245,34 @@ def render_mesh(vertices, faces, cameras: Cameras, lights: Lights | None = None,
             z = V.sum() * 0.0
             img, alpha = img + z, alpha + z
         return img, alpha
-    F = torch.as_tensor(tri_np, device=dev).long()
-    vn, fn = vertex_normals(V, F)
-    mvp = cameras.mvp.to(dev)
-    Vh = torch.cat([V, torch.ones_like(V[:, :1])], dim=1)
-    pos = torch.einsum("bij,vj->bvi", mvp, Vh).contiguous()
-    rast, _ = rasterize(pos, tri_np, (H, W), backend=backend)
+    fused = resolve_backend(backend, dev) == "cpu" and (colors is None or not torch.is_grad_enabled())
     campos = cameras.campos.to(dev)
     lpos = lights.position.to(dev)
     lpow = lights.power.to(dev).to(torch.float32)
+    if fused and antialiased and colors is None:
+        if topology_hash is None:
+            topology_hash = build_topology_hash(tri_np)
+        topology_hash.check(tri_np)
+        rgb, alpha = _RenderCPU.apply(V.cpu(), tri_np, topology_hash.opposite, cameras.mvp.cpu(),
+                                      campos.cpu(), lpos.cpu(), lpow.cpu(), bg.cpu(), H, W)
+        if float(lpow.max()) * 0.5 / math.pi > 1.0 or bg.min() < 0 or bg.max() > 1:
+            rgb = rgb.clamp(0.0, 1.0)
+        return rgb.to(dev), alpha.to(dev)
+    F = torch.as_tensor(tri_np, device=dev).long()
+    vn, fn = (_NormalsCPU.apply(V.cpu(), tri_np) if fused else vertex_normals(V, F))
+    vn, fn = vn.to(dev), fn.to(dev)
+    mvp = cameras.mvp.to(dev)
+    Vh = torch.cat([V, torch.ones_like(V[:, :1])], dim=1)
+    pos = torch.einsum("bij,vj->bvi", mvp, Vh).contiguous()
+    if fused:
+        rast = RasterizeCPU.apply(pos.cpu(), tri_np, H, W, False)[0].to(dev)
+    else:
+        rast, _ = rasterize(pos, tri_np, (H, W), backend=backend)
     col = None
     if colors is not None:
         col = torch.as_tensor(colors, dtype=torch.float32, device=dev)
         if col.shape != (V.shape[0], 3):
             raise RenderError(f"colors must be per-vertex RGB (V,3), got {tuple(col.shape)}")
-    fused = resolve_backend(backend, dev) == "cpu" and (col is None or not torch.is_grad_enabled())
     if fused:
         img = _ShadeCPU.apply(rast.cpu(), vn.cpu(), V.cpu(), fn.cpu(), campos.cpu(), lpos.cpu(),
                               lpow.cpu(), bg.cpu(), tri_np, None if col is None else col.cpu())
@@ -181,9 +282,20 @@ def render_mesh(vertices, faces, cameras: Cameras, lights: Lights | None = None,
     if antialiased:
         if topology_hash is None:
             topology_hash = build_topology_hash(tri_np)
-        img = antialias(img, rast, pos, tri_np, topology_hash=topology_hash, backend=backend)
-    img = img.flip(1).permute(0, 3, 1, 2)
-    return img[:, :3].clamp(0.0, 1.0), img[:, 3:4]
+        if fused:  # numba antialias writing (n,4,H,W) top-down directly
+            topology_hash.check(tri_np)
+            rast_np = np.ascontiguousarray(rast.detach().cpu().numpy())
+            img = AntialiasCPU.apply(img.cpu(), pos.cpu(), rast_np, tri_np,
+                                     topology_hash.opposite, 1.0, True).to(dev)
+        else:
+            img = antialias(img, rast, pos, tri_np, topology_hash=topology_hash,
+                            backend=backend).flip(1).permute(0, 3, 1, 2)
+    else:
+        img = img.flip(1).permute(0, 3, 1, 2)
+    rgb = img[:, :3]
+    if col is not None or float(lpow.max()) * 0.5 / math.pi > 1.0 or bg.min() < 0 or bg.max() > 1:
+        rgb = rgb.clamp(0.0, 1.0)  # otherwise shading and blending already stay in [0, 1]
+    return rgb, img[:, 3:4]
 
 
 def render_views(vertices, faces, cameras: Cameras, lights: Lights | None = None, *,
