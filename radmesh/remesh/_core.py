@@ -16,12 +16,18 @@ SPLIT_ABOVE = 4.0 / 3.0
 COLLAPSE_BELOW = 4.0 / 5.0
 #: A collapse or smoothing move may turn a face normal by at most acos(this).
 _COS_COLLAPSE = 0.5
+_COLLAPSE_PASSES = 3
 _COS_SMOOTH = 0.0
+#: Input boundary vertices whose boundary turns by more than acos(this) are kept as corners.
+_CORNER_COS = 0.866
 #: Relaxation sweeps per smoothing step and their step size.
 _RELAX_SWEEPS = 2
 _RELAX_LAMBDA = 1.0
 #: A valence flip may not make the worse of its two triangles worse than this fraction of before.
 _FLIP_Q_RATIO = 0.0
+#: Edges whose worse triangle is below this face quality are flipped when that improves it.
+_FIX_Q = 0.5
+_FIX_Q_LOOP = 0.5
 
 
 @dataclass(frozen=True)
@@ -147,8 +153,10 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     smooth tangentially (area-weighted centroids) and project the moved vertices onto the input surface
     (boundary vertices onto the input boundary) by a local walk.
 
-    Only edges whose surrounding faces have all three vertices selected change, so every face that
-    touches an unselected vertex, every unselected vertex and its attribute row stay bit-identical.
+    Only edges whose surrounding faces have all three vertices selected change, and selected vertices
+    that share a face with an unselected one are not moved, so every face that touches an unselected
+    vertex (its corners and their positions), every unselected vertex and its attribute row stay
+    bit-identical.
 
     Args:
         vertices: (V,3) float array (numpy or tensor).
@@ -228,6 +236,18 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     touch = ~sel[F].all(1)
     lock[F[touch].ravel()] = True
     vstart, vfaces, vface, bout, bprev, bnext = input_maps(F, nV, opp0)
+    # sharp boundary corners (turning by more than ~30 degrees) are kept where they are
+    bv = np.nonzero(bout >= 0)[0]
+    if len(bv):
+        ho = bout[bv]
+        hi = bprev[ho]
+        nxt_v = F[ho // 3, (ho % 3 + 1) % 3]
+        prv_v = F[hi // 3, hi % 3]
+        e1 = V[bv] - V[prv_v]
+        e2 = V[nxt_v] - V[bv]
+        cosang = (e1 * e2).sum(1) / np.maximum(np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1),
+                                               1e-300)
+        lock[bv[cosang < _CORNER_COS]] = True
 
     # capacity from the selected area and the smallest target
     l0 = V[F[:, 1]] - V[F[:, 0]]
@@ -252,15 +272,19 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
             S.grow()
         collapse_short_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv, S.moved,
                              S.forig, S.alive, S.mark, S.cnt, COLLAPSE_BELOW, SPLIT_ABOVE, _COS_COLLAPSE,
-                             maxval, buf, buf2, 8)
-        flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO)
+                             maxval, buf, buf2, _COLLAPSE_PASSES)
+        flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO,
+                      _FIX_Q_LOOP, True)
         if smooth:
             for _s in range(_RELAX_SWEEPS):
-                tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.alive, S.moved, S.cnt, buf, S.Q,
+                tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.lock, S.alive, S.moved, S.cnt, buf, S.Q,
                                   _RELAX_LAMBDA, _COS_SMOOTH)
         project_vertices(S.P, S.vb, S.sel, S.alive, S.moved, S.vface, S.vbe, S.bary, S.cnt, V, F, opp0,
                          vstart, vfaces, bprev, bnext)
 
+    # vertices are final (on the input surface); only connectivity may still improve the worst faces
+    flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO,
+                  _FIX_Q, False)
     Vo, Fo, So, vo, fo, bf, bo = assemble(S.P, S.F, S.sel, S.alive, S.moved, S.forig, S.vface, S.bary,
                                           S.cnt, nV, F)
     Ao = None

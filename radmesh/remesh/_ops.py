@@ -436,12 +436,16 @@ def _edge_exists(c, d, F, opp, vhe, buf):
 
 
 @njit(cache=True)
-def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min_q_ratio):
+def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min_q_ratio, fix_q,
+                  use_valence):
     """Flip interior edges among selected vertices when that lowers the valence excess.
 
     Target valence is 6 inside and 4 on a boundary. A flip is rejected when the new edge exists, a
     valence would drop below 3, a new face is degenerate or turns against the old ones, or the worse new
-    triangle's quality is below ``min_q_ratio`` times the worse old one. Returns the number of flips.
+    triangle's quality is below ``min_q_ratio`` times the worse old one. An edge whose worse triangle has
+    face quality below ``fix_q`` is also flipped when that raises the worse quality (this removes the
+    flat triangles that projection onto creases can leave). ``use_valence=False`` keeps only that
+    quality rule. Returns the number of flips.
     """
     total = 0
     for _ in range(max_passes):
@@ -471,10 +475,22 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 before = abs(val[a] - ta) + abs(val[b] - tb) + abs(val[c] - tc) + abs(val[d] - td)
                 after = (abs(val[a] - 1 - ta) + abs(val[b] - 1 - tb) + abs(val[c] + 1 - tc)
                          + abs(val[d] + 1 - td))
-                if after >= before:
+                vgood = use_valence and after < before
+                if not vgood and fix_q <= 0.0:
                     continue
                 n0x, n0y, n0z = _fnormal(P, a, b, c)
                 n1x, n1y, n1z = _fnormal(P, b, a, d)
+                lab = _d2(P, a, b)
+                lbc = _d2(P, b, c)
+                lca = _d2(P, c, a)
+                lad = _d2(P, a, d)
+                ldb = _d2(P, d, b)
+                # face quality 4*sqrt(3)*A / sum(l^2) = 2*sqrt(3)*|n| / sum(l^2)
+                q0 = 3.4641016151377544 * np.sqrt(n0x * n0x + n0y * n0y + n0z * n0z) / (lab + lbc + lca)
+                q1 = 3.4641016151377544 * np.sqrt(n1x * n1x + n1y * n1y + n1z * n1z) / (lab + lad + ldb)
+                qold = min(q0, q1)
+                if not vgood and qold >= fix_q:
+                    continue
                 sx = n0x + n1x
                 sy = n0y + n1y
                 sz = n0z + n1z
@@ -482,18 +498,17 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 m1x, m1y, m1z = _fnormal(P, d, b, c)
                 if m0x * sx + m0y * sy + m0z * sz <= 0.0 or m1x * sx + m1y * sy + m1z * sz <= 0.0:
                     continue
-                if min_q_ratio > 0.0:
-                    lab = _d2(P, a, b)
-                    lbc = _d2(P, b, c)
-                    lca = _d2(P, c, a)
-                    lad = _d2(P, a, d)
-                    ldb = _d2(P, d, b)
-                    lcd = _d2(P, c, d)
-                    q0 = np.sqrt(n0x * n0x + n0y * n0y + n0z * n0z) / (lab + lbc + lca)
-                    q1 = np.sqrt(n1x * n1x + n1y * n1y + n1z * n1z) / (lab + lad + ldb)
-                    r0 = np.sqrt(m0x * m0x + m0y * m0y + m0z * m0z) / (lad + lcd + lca)
-                    r1 = np.sqrt(m1x * m1x + m1y * m1y + m1z * m1z) / (ldb + lbc + lcd)
-                    if min(r0, r1) < min_q_ratio * min(q0, q1):
+                lcd = _d2(P, c, d)
+                r0 = 3.4641016151377544 * np.sqrt(m0x * m0x + m0y * m0y + m0z * m0z) / (lad + lcd + lca)
+                r1 = 3.4641016151377544 * np.sqrt(m1x * m1x + m1y * m1y + m1z * m1z) / (ldb + lbc + lcd)
+                qnew = min(r0, r1)
+                if vgood:
+                    if qnew < min_q_ratio * qold:
+                        continue
+                else:
+                    # quality rule: the worse triangle must get clearly better, valence excess may grow
+                    # by at most 2
+                    if qnew <= 1.05 * qold or after > before + 2:
                         continue
                 if _edge_exists(c, d, F, opp, vhe, buf):
                     continue
@@ -540,8 +555,11 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
 
 
 @njit(cache=True)
-def tangential_smooth(P, F, opp, vhe, vb, sel, alive, moved, cnt, buf, Q, lam, cos_min):
+def tangential_smooth(P, F, opp, vhe, vb, sel, lock, alive, moved, cnt, buf, Q, lam, cos_min):
     """One Jacobi sweep of tangential smoothing of selected vertices.
+
+    Locked vertices (selected vertices that share a face with an unselected one) stay put, so every face
+    that touches an unselected vertex keeps its geometry bit for bit.
 
     Interior vertices move towards the area-weighted centroid of their incident faces' centroids,
     projected onto the tangent plane (area-weighted normal); boundary vertices move along the boundary
@@ -553,7 +571,7 @@ def tangential_smooth(P, F, opp, vhe, vb, sel, alive, moved, cnt, buf, Q, lam, c
         Q[v, 0] = P[v, 0]
         Q[v, 1] = P[v, 1]
         Q[v, 2] = P[v, 2]
-        if not alive[v] or not sel[v] or vhe[v] < 0:
+        if not alive[v] or not sel[v] or lock[v] or vhe[v] < 0:
             continue
         n = fan(v, opp, vhe, buf)
         if n <= 0:

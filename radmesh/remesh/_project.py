@@ -65,9 +65,14 @@ def closest_on_triangle(px, py, pz, V, F, f):
     den = va + vb + vc
     if not den > 0.0:
         return 1.0, 0.0, 0.0
-    v = vb / den
-    w = vc / den
-    return 1.0 - v - w, v, w
+    v = max(vb / den, 0.0)
+    w = max(vc / den, 0.0)
+    u = 1.0 - v - w
+    if u < 0.0:
+        # rounding at an edge: renormalise onto edge b-c
+        s = v + w
+        return 0.0, v / s, w / s
+    return u, v, w
 
 
 @njit(cache=True, inline="always")
