@@ -227,22 +227,55 @@ def screen_kernel(pos, H, W, scr):
             scr[b, i, 2] = w
 
 
+@njit(parallel=True, cache=True, fastmath=False)
+def silhouette_kernel(scr, tri, opp, sil):
+    """``sil (B,F) uint8``: bit k set when edge k of the triangle is a silhouette in view b
+    (boundary edge, or the neighbour's far vertex projects on the same side as ours)."""
+    B = scr.shape[0]
+    F = tri.shape[0]
+    for b in prange(B):
+        for t in range(F):
+            m = 0
+            for k in range(3):
+                o = opp[t, k]
+                if o < 0:
+                    m |= 1 << k
+                    continue
+                ow = scr[b, o, 2]
+                if ow <= _W_EPS:
+                    m |= 1 << k
+                    continue
+                ia = tri[t, (k + 1) % 3]
+                ib = tri[t, (k + 2) % 3]
+                ic = tri[t, k]
+                ax = scr[b, ia, 0]; ay = scr[b, ia, 1]
+                ex = scr[b, ib, 0] - ax
+                ey = scr[b, ib, 1] - ay
+                sc = ex * (scr[b, ic, 1] - ay) - ey * (scr[b, ic, 0] - ax)
+                so = ex * (scr[b, o, 1] - ay) - ey * (scr[b, o, 0] - ax)
+                if sc * so > 0.0:
+                    m |= 1 << k
+            sil[b, t] = m
+
+
 @njit(cache=True, inline="always")
 def _screen(scr, b, i):
     return scr[b, i, 0], scr[b, i, 1], scr[b, i, 2]
 
 
 @njit(cache=True)
-def _find_edge(scr, tri, opp, b, t, horizontal, c_across, o_along, dirsign):
+def _find_edge(scr, tri, sil, b, t, horizontal, c_across, o_along, dirsign):
     """For occluder triangle ``t`` find the silhouette edge crossing the segment between the
     two pixel centres. ``c_across`` is the segment's fixed coordinate (y for a horizontal pair),
     ``o_along`` the outside pixel centre's moving coordinate, ``dirsign`` +1 if the occluder's
     pixel lies at larger coordinate. Returns (k, d) with k the edge index (edge k is opposite
     vertex k) or -1, and d the crossing distance from the outside pixel centre, in pixels."""
+    m = sil[b, t]
     for k in range(3):
+        if not (m >> k) & 1:
+            continue
         ia = tri[t, (k + 1) % 3]
         ib = tri[t, (k + 2) % 3]
-        ic = tri[t, k]
         ax, ay, aw = _screen(scr, b, ia)
         bx, by, bw = _screen(scr, b, ib)
         if horizontal:
@@ -258,24 +291,12 @@ def _find_edge(scr, tri, opp, b, t, horizontal, c_across, o_along, dirsign):
         d = (X - o_along) * dirsign
         if d < -_AA_TOL or d > 1.0 + _AA_TOL:
             continue
-        # silhouette: boundary edge, or the neighbour's far vertex on the same side as ours
-        o = opp[t, k]
-        if o >= 0:
-            ox, oy, ow = _screen(scr, b, o)
-            if ow > _W_EPS:
-                cx, cy, cw = _screen(scr, b, ic)
-                ex = bx - ax
-                ey = by - ay
-                sc = ex * (cy - ay) - ey * (cx - ax)
-                so = ex * (oy - ay) - ey * (ox - ax)
-                if sc * so <= 0.0:
-                    continue
         return k, d
     return -1, 0.0
 
 
 @njit(cache=True)
-def _pair(scr, tri, opp, rast, b, p0y, p0x, p1y, p1x, horizontal):
+def _pair(scr, tri, sil, rast, b, p0y, p0x, p1y, p1x, horizontal):
     """Classify one neighbour pair. Returns (ok, tpix_y, tpix_x, opix_y, opix_x, t, k, d)."""
     id0 = int(rast[b, p0y, p0x, 3])
     id1 = int(rast[b, p1y, p1x, 3])
@@ -293,6 +314,8 @@ def _pair(scr, tri, opp, rast, b, p0y, p0x, p1y, p1x, horizontal):
     else:
         t = id1 - 1; ty = p1y; tx = p1x; oy = p0y; ox = p0x
         dirsign = 1.0
+    if sil[b, t] == 0:  # no silhouette edge: an interior discontinuity, nothing to blend
+        return False, 0, 0, 0, 0, 0, 0, 0.0
     i0 = tri[t, 0]; i1 = tri[t, 1]; i2 = tri[t, 2]
     if scr[b, i0, 2] <= _W_EPS or scr[b, i1, 2] <= _W_EPS or scr[b, i2, 2] <= _W_EPS:
         return False, 0, 0, 0, 0, 0, 0, 0.0
@@ -302,14 +325,14 @@ def _pair(scr, tri, opp, rast, b, p0y, p0x, p1y, p1x, horizontal):
     else:
         c_across = ox + 0.5
         o_along = oy + 0.5
-    k, d = _find_edge(scr, tri, opp, b, t, horizontal, c_across, o_along, dirsign)
+    k, d = _find_edge(scr, tri, sil, b, t, horizontal, c_across, o_along, dirsign)
     if k < 0:
         return False, 0, 0, 0, 0, 0, 0, 0.0
     return True, ty, tx, oy, ox, t, k, d
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def aa_forward_kernel(color, rast, scr, tri, opp, out, flip_chw):
+def aa_forward_kernel(color, rast, scr, tri, sil, out, flip_chw):
     """Write ``color`` (B,H,W,C) float32 plus the analytic coverage blend into ``out``: (B,H,W,C)
     or, with ``flip_chw``, (B,C,H,W) with rows flipped (top row first). The backward rescans."""
     B, H, W, C = color.shape
@@ -334,7 +357,7 @@ def aa_forward_kernel(color, rast, scr, tri, opp, out, flip_chw):
                         qy = py + 1; qx = px; horizontal = False
                     if rast[b, py, px, 3] == rast[b, qy, qx, 3]:
                         continue
-                    ok, ty, tx, oy, ox, t, k, d = _pair(scr, tri, opp, rast, b, py, px, qy, qx,
+                    ok, ty, tx, oy, ox, t, k, d = _pair(scr, tri, sil, rast, b, py, px, qy, qx,
                                                         horizontal)
                     if not ok:
                         continue
@@ -352,7 +375,7 @@ def aa_forward_kernel(color, rast, scr, tri, opp, out, flip_chw):
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def aa_backward_kernel(color, rast, pos, scr, tri, opp, grad_out, grad_color, grad_pos, boost,
+def aa_backward_kernel(color, rast, pos, scr, tri, sil, grad_out, grad_color, grad_pos, boost,
                        flip_chw):
     """Rescan the pairs of the forward. ``grad_out`` has the layout of the forward's ``out``;
     ``grad_color`` (B,H,W,C) float32 is filled here; ``grad_pos (B,V,4) float64`` zeroed.
@@ -380,7 +403,7 @@ def aa_backward_kernel(color, rast, pos, scr, tri, opp, grad_out, grad_color, gr
                         qy = py + 1; qx = px; horizontal = False
                     if rast[b, py, px, 3] == rast[b, qy, qx, 3]:
                         continue
-                    ok, ty, tx, oy, ox, t, k, d = _pair(scr, tri, opp, rast, b, py, px, qy, qx,
+                    ok, ty, tx, oy, ox, t, k, d = _pair(scr, tri, sil, rast, b, py, px, qy, qx,
                                                         horizontal)
                     if not ok:
                         continue

@@ -32,9 +32,11 @@ class AntialiasCPU(torch.autograd.Function):
         B, H, W, C = c.shape
         scr = np.empty((B, p.shape[1], 3), dtype=np.float64)
         K.screen_kernel(p, H, W, scr)
+        sil = np.empty((B, tri_np.shape[0]), dtype=np.uint8)
+        K.silhouette_kernel(scr, tri_np, opp, sil)
         out = np.empty((B, C, H, W) if flip_chw else (B, H, W, C), dtype=np.float32)
-        K.aa_forward_kernel(c, rast_np, scr, tri_np, opp, out, flip_chw)
-        ctx.c, ctx.p, ctx.scr, ctx.rast, ctx.tri, ctx.opp = c, p, scr, rast_np, tri_np, opp
+        K.aa_forward_kernel(c, rast_np, scr, tri_np, sil, out, flip_chw)
+        ctx.c, ctx.p, ctx.scr, ctx.rast, ctx.tri, ctx.sil = c, p, scr, rast_np, tri_np, sil
         ctx.boost, ctx.flip_chw = boost, flip_chw
         return torch.from_numpy(out)
 
@@ -43,7 +45,7 @@ class AntialiasCPU(torch.autograd.Function):
         g = np.ascontiguousarray(grad_out.detach().numpy(), dtype=np.float32)
         grad_color = np.empty(ctx.c.shape, dtype=np.float32)
         grad_pos = np.zeros(ctx.p.shape, dtype=np.float64)
-        K.aa_backward_kernel(ctx.c, ctx.rast, ctx.p, ctx.scr, ctx.tri, ctx.opp, g, grad_color,
+        K.aa_backward_kernel(ctx.c, ctx.rast, ctx.p, ctx.scr, ctx.tri, ctx.sil, g, grad_color,
                              grad_pos, float(ctx.boost), ctx.flip_chw)
         return (torch.from_numpy(grad_color), torch.from_numpy(grad_pos).to(torch.float32), None,
                 None, None, None, None)

@@ -97,9 +97,11 @@ class _RenderCPU(torch.autograd.Function):
                                 bgn, color)
         scr = np.empty((B, nv, 3))
         K.screen_kernel(pos, H, W, scr)
+        sil = np.empty((B, nf), dtype=np.uint8)
+        K.silhouette_kernel(scr, tri_np, opp, sil)
         out = np.empty((B, 4, H, W), dtype=f32)
-        K.aa_forward_kernel(color, rast, scr, tri_np, opp, out, True)
-        ctx.arrs = (Vd, tri_np, opp, M, c, lp, pw, vn, fn, vl, fl, pos, ids, rast, N, P, G,
+        K.aa_forward_kernel(color, rast, scr, tri_np, sil, out, True)
+        ctx.arrs = (Vd, tri_np, sil, M, c, lp, pw, vn, fn, vl, fl, pos, ids, rast, N, P, G,
                     color, scr)
         rgb = np.ascontiguousarray(out[:, :3])
         alpha = np.ascontiguousarray(out[:, 3:])
@@ -107,7 +109,7 @@ class _RenderCPU(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g_rgb, g_alpha):
-        (Vd, tri_np, opp, M, c, lp, pw, vn, fn, vl, fl, pos, ids, rast, N, P, G, color,
+        (Vd, tri_np, sil, M, c, lp, pw, vn, fn, vl, fl, pos, ids, rast, N, P, G, color,
          scr) = ctx.arrs
         B, H, W, _ = rast.shape
         g = np.zeros((B, 4, H, W), dtype=np.float32)
@@ -117,7 +119,7 @@ class _RenderCPU(torch.autograd.Function):
             g[:, 3:] = g_alpha.numpy()
         grad_color = np.empty((B, H, W, 4), dtype=np.float32)
         grad_pos = np.zeros(pos.shape, dtype=np.float64)
-        K.aa_backward_kernel(color, rast, pos, scr, tri_np, opp, g, grad_color, grad_pos, 1.0,
+        K.aa_backward_kernel(color, rast, pos, scr, tri_np, sil, g, grad_color, grad_pos, 1.0,
                              True)
         grad_rast = np.zeros((B, H, W, 4), dtype=np.float32)
         gN = np.zeros((B,) + N.shape)
