@@ -73,7 +73,7 @@ class _State:
     """Working arrays with spare capacity (grown on demand by the split step)."""
 
     _V = ("P", "vhe", "val", "vb", "sel", "lock", "Lv", "vface", "vbe", "moved", "alive", "mark", "bary",
-          "Q")
+          "Q", "W")
     _F = ("F", "forig")
 
     def __init__(self, V, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, capV, capF):
@@ -87,6 +87,7 @@ class _State:
 
         self.P = grow(V, capV, 0.0)
         self.Q = np.empty((capV, 3))
+        self.W = np.empty((capV, 7))
         self.vhe = grow(vhe, capV, -1)
         self.val = grow(val, capV, 0)
         self.vb = grow(vb, capV, False)
@@ -277,7 +278,7 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
                       _FIX_Q_LOOP, True)
         if smooth:
             for _s in range(_RELAX_SWEEPS):
-                tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.lock, S.alive, S.moved, S.cnt, buf, S.Q,
+                tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.lock, S.alive, S.moved, S.cnt, buf, S.Q, S.W,
                                   _RELAX_LAMBDA, _COS_SMOOTH)
         project_vertices(S.P, S.vb, S.sel, S.alive, S.moved, S.vface, S.vbe, S.bary, S.cnt, V, F, opp0,
                          vstart, vfaces, bprev, bnext)

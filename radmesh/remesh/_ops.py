@@ -448,9 +448,22 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
     quality rule. Returns the number of flips.
     """
     total = 0
+    nF = cnt[1]
+    # faces below fix_q (the only ones the quality rule looks at)
+    badf = np.zeros(nF, np.bool_)
+    if fix_q > 0.0:
+        for f in range(nF):
+            if F[f, 0] >= 0:
+                x = F[f, 0]
+                y = F[f, 1]
+                z = F[f, 2]
+                ux, uy, uz = _fnormal(P, x, y, z)
+                q = 3.4641016151377544 * np.sqrt(ux * ux + uy * uy + uz * uz) / (
+                    _d2(P, x, y) + _d2(P, y, z) + _d2(P, z, x))
+                badf[f] = q < fix_q
     for _ in range(max_passes):
         nfl = 0
-        for f in range(cnt[1]):
+        for f in range(nF):
             if F[f, 0] < 0:
                 continue
             for i in range(3):
@@ -458,10 +471,12 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 t = opp[h]
                 if t == -1 or t < h:
                     continue
+                f1 = t // 3
+                if not use_valence and not (badf[f] or badf[f1]):
+                    continue
                 a = F[f, i]
                 b = F[f, (i + 1) % 3]
                 c = F[f, (i + 2) % 3]
-                f1 = t // 3
                 j = t % 3
                 d = F[f1, (j + 2) % 3]
                 if c == d or not (sel[a] and sel[b] and sel[c] and sel[d]):
@@ -476,7 +491,7 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 after = (abs(val[a] - 1 - ta) + abs(val[b] - 1 - tb) + abs(val[c] + 1 - tc)
                          + abs(val[d] + 1 - td))
                 vgood = use_valence and after < before
-                if not vgood and fix_q <= 0.0:
+                if not vgood and not (badf[f] or badf[f1]):
                     continue
                 n0x, n0y, n0z = _fnormal(P, a, b, c)
                 n1x, n1y, n1z = _fnormal(P, b, a, d)
@@ -538,6 +553,9 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 opp[3 * f1 + 2] = 3 * f + 1
                 forig[f] = -1
                 forig[f1] = -1
+                if fix_q > 0.0:
+                    badf[f] = r0 < fix_q
+                    badf[f1] = r1 < fix_q
                 val[a] -= 1
                 val[b] -= 1
                 val[c] += 1
@@ -555,28 +573,51 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
 
 
 @njit(cache=True)
-def tangential_smooth(P, F, opp, vhe, vb, sel, lock, alive, moved, cnt, buf, Q, lam, cos_min):
+def tangential_smooth(P, F, opp, vhe, vb, sel, lock, alive, moved, cnt, buf, Q, W, lam, cos_min):
     """One Jacobi sweep of tangential smoothing of selected vertices.
-
-    Locked vertices (selected vertices that share a face with an unselected one) stay put, so every face
-    that touches an unselected vertex keeps its geometry bit for bit.
 
     Interior vertices move towards the area-weighted centroid of their incident faces' centroids,
     projected onto the tangent plane (area-weighted normal); boundary vertices move along the boundary
-    towards the midpoint of their two boundary neighbours. A move that would turn an incident face by
-    more than ``acos(cos_min)`` is skipped. Returns the number of vertices moved.
+    towards the midpoint of their two boundary neighbours. Locked vertices (selected vertices that share
+    a face with an unselected one) stay put, so every face that touches an unselected vertex keeps its
+    geometry bit for bit. Moves that would turn a face by more than ``acos(cos_min)`` are undone.
+    ``Q`` (capV,3) and ``W`` (capV,7) are scratch. Returns the number of vertices moved.
     """
     nV = cnt[0]
+    nF = cnt[1]
+    for v in range(nV):
+        for k in range(7):
+            W[v, k] = 0.0
+    # face pass: area-weighted centroid and normal sums
+    for f in range(nF):
+        if F[f, 0] < 0:
+            continue
+        x = F[f, 0]
+        y = F[f, 1]
+        z = F[f, 2]
+        ux, uy, uz = _fnormal(P, x, y, z)
+        A = np.sqrt(ux * ux + uy * uy + uz * uz)
+        cx = A * (P[x, 0] + P[y, 0] + P[z, 0])
+        cy = A * (P[x, 1] + P[y, 1] + P[z, 1])
+        cz = A * (P[x, 2] + P[y, 2] + P[z, 2])
+        for j in range(3):
+            w = F[f, j]
+            W[w, 0] += A
+            W[w, 1] += cx
+            W[w, 2] += cy
+            W[w, 3] += cz
+            W[w, 4] += ux
+            W[w, 5] += uy
+            W[w, 6] += uz
+    nmove = 0
     for v in range(nV):
         Q[v, 0] = P[v, 0]
         Q[v, 1] = P[v, 1]
         Q[v, 2] = P[v, 2]
         if not alive[v] or not sel[v] or lock[v] or vhe[v] < 0:
             continue
-        n = fan(v, opp, vhe, buf)
-        if n <= 0:
-            continue
         if vb[v]:
+            n = fan(v, opp, vhe, buf)
             x = -1
             y = -1
             for k in range(n):
@@ -604,61 +645,57 @@ def tangential_smooth(P, F, opp, vhe, vb, sel, lock, alive, moved, cnt, buf, Q, 
             Q[v, 1] = P[v, 1] + s * ty
             Q[v, 2] = P[v, 2] + s * tz
         else:
-            sa = 0.0
-            cx = 0.0
-            cy = 0.0
-            cz = 0.0
-            nx = 0.0
-            ny = 0.0
-            nz = 0.0
-            for k in range(n):
-                g = buf[k]
-                x = _tgt(F, g)
-                y = _src(F, prv(g))
-                ux, uy, uz = _fnormal(P, v, x, y)
-                A = np.sqrt(ux * ux + uy * uy + uz * uz)
-                sa += A
-                cx += A * (P[v, 0] + P[x, 0] + P[y, 0])
-                cy += A * (P[v, 1] + P[x, 1] + P[y, 1])
-                cz += A * (P[v, 2] + P[x, 2] + P[y, 2])
-                nx += ux
-                ny += uy
-                nz += uz
+            sa = W[v, 0]
+            nx = W[v, 4]
+            ny = W[v, 5]
+            nz = W[v, 6]
             nn = np.sqrt(nx * nx + ny * ny + nz * nz)
             if sa == 0.0 or nn == 0.0:
                 continue
             nx /= nn
             ny /= nn
             nz /= nn
-            dx = cx / (3.0 * sa) - P[v, 0]
-            dy = cy / (3.0 * sa) - P[v, 1]
-            dz = cz / (3.0 * sa) - P[v, 2]
+            dx = W[v, 1] / (3.0 * sa) - P[v, 0]
+            dy = W[v, 2] / (3.0 * sa) - P[v, 1]
+            dz = W[v, 3] / (3.0 * sa) - P[v, 2]
             dn = dx * nx + dy * ny + dz * nz
             Q[v, 0] = P[v, 0] + lam * (dx - dn * nx)
             Q[v, 1] = P[v, 1] + lam * (dy - dn * ny)
             Q[v, 2] = P[v, 2] + lam * (dz - dn * nz)
+        nmove += 1
+    # undo moves that turn a face too much; repeat since undoing one vertex changes its faces again
+    for _round in range(4):
+        nrej = 0
+        for f in range(nF):
+            if F[f, 0] < 0:
+                continue
+            x = F[f, 0]
+            y = F[f, 1]
+            z = F[f, 2]
+            if (Q[x, 0] == P[x, 0] and Q[x, 1] == P[x, 1] and Q[x, 2] == P[x, 2]
+                    and Q[y, 0] == P[y, 0] and Q[y, 1] == P[y, 1] and Q[y, 2] == P[y, 2]
+                    and Q[z, 0] == P[z, 0] and Q[z, 1] == P[z, 1] and Q[z, 2] == P[z, 2]):
+                continue
+            ox, oy, oz = _fnormal(P, x, y, z)
+            ux, uy, uz = _fnormal(Q, x, y, z)
+            on = np.sqrt(ox * ox + oy * oy + oz * oz)
+            un = np.sqrt(ux * ux + uy * uy + uz * uz)
+            if ox * ux + oy * uy + oz * uz <= cos_min * on * un or un == 0.0:
+                for j in range(3):
+                    w = F[f, j]
+                    Q[w, 0] = P[w, 0]
+                    Q[w, 1] = P[w, 1]
+                    Q[w, 2] = P[w, 2]
+                nrej += 1
+        if nrej == 0:
+            break
     nmoved = 0
     for v in range(nV):
         if Q[v, 0] == P[v, 0] and Q[v, 1] == P[v, 1] and Q[v, 2] == P[v, 2]:
             continue
-        n = fan(v, opp, vhe, buf)
-        ok = True
-        for k in range(n):
-            g = buf[k]
-            x = _tgt(F, g)
-            y = _src(F, prv(g))
-            ox, oy, oz = _fnormal(P, v, x, y)
-            ux, uy, uz = _cross(P[x, 0] - Q[v, 0], P[x, 1] - Q[v, 1], P[x, 2] - Q[v, 2],
-                                P[y, 0] - Q[v, 0], P[y, 1] - Q[v, 1], P[y, 2] - Q[v, 2])
-            on = np.sqrt(ox * ox + oy * oy + oz * oz)
-            un = np.sqrt(ux * ux + uy * uy + uz * uz)
-            if ox * ux + oy * uy + oz * uz <= cos_min * on * un or un == 0.0:
-                ok = False
-                break
-        if ok:
-            P[v, 0] = Q[v, 0]
-            P[v, 1] = Q[v, 1]
-            P[v, 2] = Q[v, 2]
-            moved[v] = True
-            nmoved += 1
+        P[v, 0] = Q[v, 0]
+        P[v, 1] = Q[v, 1]
+        P[v, 2] = Q[v, 2]
+        moved[v] = True
+        nmoved += 1
     return nmoved

@@ -69,16 +69,8 @@ def _build(F, nV):
     for h in range(H):
         a = F[h // 3, h % 3]
         b = F[h // 3, (h % 3 + 1) % 3]
-        # same direction duplicates
-        for k in range(start[a], start[a + 1]):
-            g = out[k]
-            if g != h and F[g // 3, (g % 3 + 1) % 3] == b:
-                if g > h and nbad < 64:
-                    bad[nbad, 0] = 1
-                    bad[nbad, 1] = a
-                    bad[nbad, 2] = b
-                    bad[nbad, 3] = g // 3
-                    nbad += 1
+        # (a directed edge used twice shows up either as two twins of its reverse, below, or as two
+        # boundary half-edges leaving the same vertex, which the fan check reports)
         cnt = 0
         for k in range(start[b], start[b + 1]):
             g = out[k]
@@ -86,10 +78,10 @@ def _build(F, nV):
                 cnt += 1
                 opp[h] = g
         if cnt > 1:
-            if a < b and nbad < 64:
+            if nbad < 64:
                 bad[nbad, 0] = 1
-                bad[nbad, 1] = a
-                bad[nbad, 2] = b
+                bad[nbad, 1] = min(a, b)
+                bad[nbad, 2] = max(a, b)
                 bad[nbad, 3] = h // 3
                 nbad += 1
             opp[h] = -1
