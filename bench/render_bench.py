@@ -24,8 +24,9 @@ import torch
 from radmesh.render import render_views, sample_cameras, topology_hash, visibility_cpu
 from radmesh.render._torch_raster import visibility_torch
 
-# the module (the package's ``rasterize`` attribute is the function of the same name)
+# the modules (the package's ``rasterize`` attribute is the function of the same name)
 R = importlib.import_module("radmesh.render.rasterize")
+S = importlib.import_module("radmesh.render.shading")
 
 
 def bumpy_torus(faces: int) -> tuple[np.ndarray, np.ndarray]:
@@ -48,7 +49,7 @@ def bumpy_torus(faces: int) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def _torch_visibility(pos, tri, H, W):
+def _torch_visibility(pos, tri, H, W, **_):
     return visibility_torch(torch.from_numpy(pos), torch.from_numpy(tri), H, W).numpy().astype(
         np.int32)
 
@@ -69,13 +70,13 @@ def main() -> None:
 
     def full(f, res, vis):
         V, F = meshes[f]
-        R.visibility_cpu = vis  # swap the visibility pass (the rest is identical)
+        R.visibility_cpu = S.visibility_cpu = vis  # swap the visibility pass, rest identical
         try:
             Vt = torch.tensor(V, dtype=torch.float32, requires_grad=True)
             img = render_views(Vt, F, cams, resolution=res, topology_hash=hashes[f])
             img.mean().backward()
         finally:
-            R.visibility_cpu = numba_vis
+            R.visibility_cpu = S.visibility_cpu = numba_vis
 
     def vis_only(f, res, vis):
         V, F = meshes[f]

@@ -87,7 +87,8 @@ def zbuffer_kernel(pos, tri, H, W, ids, depth):
 def rast_from_ids_kernel(pos, tri, ids, rast, rast_db, with_db):
     """Per pixel with a triangle: perspective-correct barycentrics from clip-space edge functions
     at the pixel centre (nvdiffrast's formula), z/w, id+1, and the pixel-space derivatives
-    (du/dX, du/dY, dv/dX, dv/dY). ``rast``/``rast_db`` (B,H,W,4) float32 must be zeroed."""
+    (du/dX, du/dY, dv/dX, dv/dY). Every ``rast`` pixel is written (background: zeros);
+    ``rast_db`` (B,H,W,4) must be zeroed and is only written when ``with_db``."""
     B, H, W = ids.shape
     for b in prange(B):
         for py in range(H):
@@ -95,6 +96,10 @@ def rast_from_ids_kernel(pos, tri, ids, rast, rast_db, with_db):
             for px in range(W):
                 f = ids[b, py, px]
                 if f < 0:
+                    rast[b, py, px, 0] = 0.0
+                    rast[b, py, px, 1] = 0.0
+                    rast[b, py, px, 2] = 0.0
+                    rast[b, py, px, 3] = 0.0
                     continue
                 fx = (2.0 * px + 1.0) / W - 1.0
                 i0 = tri[f, 0]
@@ -152,16 +157,16 @@ def rast_from_ids_kernel(pos, tri, ids, rast, rast_db, with_db):
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def rast_backward_kernel(pos, tri, ids, grad_uv, grad_pos):
+def rast_backward_kernel(pos, tri, rast, grad_uv, grad_pos):
     """Scatter d loss/d(u,v) of every covered pixel into ``grad_pos (B,V,4) float64`` (x, y, w;
-    z gets nothing), holding the triangle id and the pixel fixed. ``grad_uv`` is (B,H,W,C>=2)
-    (channels 0 and 1 are read: the rast gradient itself can be passed)."""
-    B, H, W = ids.shape
+    z gets nothing), holding the triangle id (``rast[..., 3] - 1``) and the pixel fixed.
+    ``grad_uv`` is (B,H,W,C>=2) (channels 0 and 1 are read: the rast gradient can be passed)."""
+    B, H, W, _ = rast.shape
     for b in prange(B):
         for py in range(H):
             fy = (2.0 * py + 1.0) / H - 1.0
             for px in range(W):
-                f = ids[b, py, px]
+                f = int(rast[b, py, px, 3]) - 1
                 if f < 0:
                     continue
                 gu = np.float64(grad_uv[b, py, px, 0])
@@ -214,11 +219,11 @@ def rast_backward_kernel(pos, tri, ids, grad_uv, grad_pos):
 _AA_TOL = 1.0 / 16.0  # how far (in pixels) beyond the pixel segment a crossing is still accepted
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(cache=True, fastmath=False)  # tiny: serial beats a thread-pool wake-up
 def screen_kernel(pos, H, W, scr):
     """``scr (B,V,3) float64`` = (sx, sy, w) of every vertex (sx, sy undefined where w <= 0)."""
     B, V, _ = pos.shape
-    for b in prange(B):
+    for b in range(B):
         for i in range(V):
             w = np.float64(pos[b, i, 3])
             ww = w if w > _W_EPS else 1.0
@@ -227,13 +232,13 @@ def screen_kernel(pos, H, W, scr):
             scr[b, i, 2] = w
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(cache=True, fastmath=False)  # tiny: serial beats a thread-pool wake-up
 def silhouette_kernel(scr, tri, opp, sil):
     """``sil (B,F) uint8``: bit k set when edge k of the triangle is a silhouette in view b
     (boundary edge, or the neighbour's far vertex projects on the same side as ours)."""
     B = scr.shape[0]
     F = tri.shape[0]
-    for b in prange(B):
+    for b in range(B):
         for t in range(F):
             m = 0
             for k in range(3):

@@ -246,11 +246,11 @@ def normals_backward_kernel(V, F, vn, fn, vsum_len, fn_len, g_vn, g_fn, g_V):
         g_V[i0, 0] -= g1x + g2x; g_V[i0, 1] -= g1y + g2y; g_V[i0, 2] -= g1z + g2z
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(cache=True, fastmath=False)
 def project_kernel(V, mvp, pos):
     """``pos[b, i] = mvp[b] @ [V[i], 1]`` as float32 (B,V,4); V (V,3) float64, mvp (B,4,4)."""
     B = mvp.shape[0]
-    for b in prange(B):
+    for b in range(B):
         for i in range(V.shape[0]):
             for r in range(4):
                 pos[b, i, r] = (mvp[b, r, 0] * V[i, 0] + mvp[b, r, 1] * V[i, 1]

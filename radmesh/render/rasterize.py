@@ -6,20 +6,23 @@ import numpy as np
 import torch
 
 from radmesh.render import _kernels as K
+from radmesh.render._workspace import scratch
 from radmesh.render._validate import check_pos, check_resolution, check_tri
 from radmesh.render.backend import nvdiffrast_context, resolve_backend
 
 
-def visibility_cpu(pos: np.ndarray, tri: np.ndarray, H: int, W: int) -> np.ndarray:
+def visibility_cpu(pos: np.ndarray, tri: np.ndarray, H: int, W: int, *,
+                   reuse: bool = False) -> np.ndarray:
     """Numba z-buffer only: triangle index per pixel, (B,H,W) int32, -1 on background.
 
     ``pos`` (B,V,4) float32 clip space, ``tri`` (F,3) int32. Row 0 is the bottom row.
+    ``reuse=True`` returns a per-thread scratch array, overwritten by the next such call.
     """
     B = pos.shape[0]
     if not tri.shape[0]:
         return np.full((B, H, W), -1, dtype=np.int32)
-    ids = np.empty((B, H, W), dtype=np.int32)
-    depth = np.empty((B, H, W), dtype=np.float64)
+    ids = scratch("ids", (B, H, W), np.int32) if reuse else np.empty((B, H, W), dtype=np.int32)
+    depth = scratch("depth", (B, H, W), np.float64)
     K.zbuffer_kernel(np.ascontiguousarray(pos, dtype=np.float32), tri, H, W, ids, depth)
     return ids
 
@@ -31,7 +34,7 @@ class RasterizeCPU(torch.autograd.Function):
     @staticmethod
     def forward(ctx, pos, tri_np, H, W, with_db=True):
         p = pos.detach().contiguous().numpy()
-        ids = visibility_cpu(p, tri_np, H, W)
+        ids = visibility_cpu(p, tri_np, H, W, reuse=True)
         B = p.shape[0]
         rast = np.zeros((B, H, W, 4), dtype=np.float32)
         rast_db = np.zeros((B, H, W, 4) if with_db else (B, 1, 1, 4), dtype=np.float32)
@@ -39,7 +42,7 @@ class RasterizeCPU(torch.autograd.Function):
             K.rast_from_ids_kernel(p, tri_np, ids, rast, rast_db, with_db)
         ctx.save_for_backward(pos)
         ctx.tri = tri_np
-        ctx.ids = ids
+        ctx.rast = rast
         rast_db_t = torch.from_numpy(rast_db)
         ctx.mark_non_differentiable(rast_db_t)
         return torch.from_numpy(rast), rast_db_t
@@ -50,7 +53,7 @@ class RasterizeCPU(torch.autograd.Function):
         grad_pos = np.zeros(tuple(pos.shape), dtype=np.float64)
         if grad_rast is not None and ctx.tri.shape[0]:
             guv = np.ascontiguousarray(grad_rast.detach().numpy(), dtype=np.float32)
-            K.rast_backward_kernel(pos.detach().contiguous().numpy(), ctx.tri, ctx.ids, guv,
+            K.rast_backward_kernel(pos.detach().contiguous().numpy(), ctx.tri, ctx.rast, guv,
                                    grad_pos)
         return torch.from_numpy(grad_pos).to(torch.float32), None, None, None, None
 

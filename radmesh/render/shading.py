@@ -21,6 +21,7 @@ from radmesh.render.cameras import Cameras
 from radmesh.render.interpolate import interpolate_pixels
 from radmesh.render.lights import Lights, default_lights
 from radmesh.render import _kernels as K
+from radmesh.render._workspace import scratch, scratch_zeros
 from radmesh.render.rasterize import RasterizeCPU, rasterize, visibility_cpu
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
 
@@ -88,8 +89,8 @@ class _RenderCPU(torch.autograd.Function):
         SK.normals_forward_kernel(Vd, tri_np, vn, fn, vl, fl)
         pos = np.empty((B, nv, 4), dtype=f32)
         SK.project_kernel(Vd, M, pos)
-        ids = visibility_cpu(pos, tri_np, H, W)
-        rast = np.zeros((B, H, W, 4), dtype=f32)
+        ids = visibility_cpu(pos, tri_np, H, W, reuse=True)
+        rast = np.empty((B, H, W, 4), dtype=f32)
         K.rast_from_ids_kernel(pos, tri_np, ids, rast, np.zeros((B, 1, 1, 4), f32), False)
         N, P, G = vn.astype(f32), Vd.astype(f32), fn.astype(f32)
         color = np.empty((B, H, W, 4), dtype=f32)
@@ -99,35 +100,36 @@ class _RenderCPU(torch.autograd.Function):
         K.screen_kernel(pos, H, W, scr)
         sil = np.empty((B, nf), dtype=np.uint8)
         K.silhouette_kernel(scr, tri_np, opp, sil)
-        out = np.empty((B, 4, H, W), dtype=f32)
+        out = scratch("render_out", (B, 4, H, W), f32)
         K.aa_forward_kernel(color, rast, scr, tri_np, sil, out, True)
-        ctx.arrs = (Vd, tri_np, sil, M, c, lp, pw, vn, fn, vl, fl, pos, ids, rast, N, P, G,
-                    color, scr)
+        ctx.arrs = (Vd, tri_np, sil, M, c, lp, pw, vn, fn, vl, fl, pos, rast, N, P, G, color,
+                    scr)
         rgb = np.ascontiguousarray(out[:, :3])
         alpha = np.ascontiguousarray(out[:, 3:])
         return torch.from_numpy(rgb), torch.from_numpy(alpha)
 
     @staticmethod
     def backward(ctx, g_rgb, g_alpha):
-        (Vd, tri_np, sil, M, c, lp, pw, vn, fn, vl, fl, pos, ids, rast, N, P, G, color,
+        (Vd, tri_np, sil, M, c, lp, pw, vn, fn, vl, fl, pos, rast, N, P, G, color,
          scr) = ctx.arrs
         B, H, W, _ = rast.shape
-        g = np.zeros((B, 4, H, W), dtype=np.float32)
-        if g_rgb is not None:
-            g[:, :3] = g_rgb.numpy()
-        if g_alpha is not None:
-            g[:, 3:] = g_alpha.numpy()
-        grad_color = np.empty((B, H, W, 4), dtype=np.float32)
+        g = scratch("render_g", (B, 4, H, W), np.float32)
+        for sl, gi in ((slice(0, 3), g_rgb), (slice(3, 4), g_alpha)):
+            if gi is None:
+                g[:, sl] = 0.0
+            else:
+                g[:, sl] = gi.numpy()
+        grad_color = scratch("render_grad_color", (B, H, W, 4), np.float32)
         grad_pos = np.zeros(pos.shape, dtype=np.float64)
         K.aa_backward_kernel(color, rast, pos, scr, tri_np, sil, g, grad_color, grad_pos, 1.0,
                              True)
-        grad_rast = np.zeros((B, H, W, 4), dtype=np.float32)
+        grad_rast = scratch_zeros("render_grad_rast", (B, H, W, 2), np.float32)
         gN = np.zeros((B,) + N.shape)
         gP = np.zeros((B,) + P.shape)
         gG = np.zeros((B,) + G.shape)
         SK.shade_backward_kernel(rast, tri_np, N, P, G, c, lp, pw, grad_color, grad_rast, gN, gP,
                                  gG)
-        K.rast_backward_kernel(pos, tri_np, ids, grad_rast, grad_pos)
+        K.rast_backward_kernel(pos, tri_np, rast, grad_rast, grad_pos)
         gV = gP.sum(0)
         SK.project_backward_kernel(grad_pos, M, gV)
         SK.normals_backward_kernel(Vd, tri_np, vn, fn, vl, fl, gN.sum(0), gG.sum(0), gV)
