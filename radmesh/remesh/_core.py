@@ -17,6 +17,8 @@ COLLAPSE_BELOW = 4.0 / 5.0
 #: A collapse or smoothing move may turn a face normal by at most acos(this).
 _COS_COLLAPSE = 0.5
 _COLLAPSE_PASSES = 3
+#: After the last iteration, edges shorter than this (x L) are collapsed onto an endpoint.
+_CLEANUP_BELOW = 0.4
 _COS_SMOOTH = 0.0
 #: Input boundary vertices whose boundary turns by more than acos(this) are kept as corners.
 _CORNER_COS = 0.866
@@ -72,7 +74,7 @@ def _to_numpy(x):
 class _State:
     """Working arrays with spare capacity (grown on demand by the split step)."""
 
-    _V = ("P", "vhe", "val", "vb", "sel", "lock", "Lv", "vface", "vbe", "moved", "alive", "mark", "bary",
+    _V = ("P", "vhe", "val", "vb", "sel", "lock", "Lv", "vface", "vbe", "moved", "alive", "mark", "tch", "bary",
           "Q", "W")
     _F = ("F", "forig")
 
@@ -100,6 +102,7 @@ class _State:
         self.alive = np.zeros(capV, np.bool_)
         self.alive[:nV] = True
         self.mark = np.zeros(capV, np.int64)
+        self.tch = np.zeros(capV, np.int64)
         self.bary = np.zeros((capV, 3))
         self.F = grow(F, capF, -1)
         self.forig = grow(np.arange(nF, dtype=np.int64), capF, -1)
@@ -256,9 +259,9 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     area = 0.5 * np.linalg.norm(np.cross(l0, l1), axis=1)
     a_sel = float(area[sel[F].any(1)].sum())
     lmin = float(Lv[sel].min())
-    est = int(min(a_sel / (0.433 * (0.8 * lmin) ** 2), 5e7))
-    capF = len(F) + 2 * est + 1024
-    capV = nV + est + 1024
+    est = int(min(a_sel / (0.433 * lmin ** 2), 5e7))  # faces of an ideal mesh at the target
+    capF = len(F) + int(1.6 * est) + 1024
+    capV = nV + int(0.8 * est) + 512
     S = _State(V, F, opp0, vhe, val, vb, sel, lock, Lv, vface, bout, capV, capF)
     maxval = max(32, 2 * int(val.max()))
     buf = np.empty(2 * maxval + 16, np.int64)
@@ -267,15 +270,16 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     for _ in range(iterations):
         while True:
             status, _n = split_long_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv,
-                                          S.vface, S.vbe, S.moved, S.forig, S.alive, S.cnt, SPLIT_ABOVE)
+                                          S.vface, S.vbe, S.moved, S.forig, S.alive, S.cnt, SPLIT_ABOVE,
+                                          S.tch)
             if status == 0:
                 break
             S.grow()
         collapse_short_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv, S.moved,
                              S.forig, S.alive, S.mark, S.cnt, COLLAPSE_BELOW, SPLIT_ABOVE, _COS_COLLAPSE,
-                             maxval, buf, buf2, _COLLAPSE_PASSES)
+                             maxval, buf, buf2, _COLLAPSE_PASSES, S.tch, True)
         flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO,
-                      _FIX_Q_LOOP, True)
+                      _FIX_Q_LOOP, True, S.tch)
         if smooth:
             for _s in range(_RELAX_SWEEPS):
                 tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.lock, S.alive, S.moved, S.cnt, buf, S.Q, S.W,
@@ -283,9 +287,13 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
         project_vertices(S.P, S.vb, S.sel, S.alive, S.moved, S.vface, S.vbe, S.bary, S.cnt, V, F, opp0,
                          vstart, vfaces, bprev, bnext)
 
-    # vertices are final (on the input surface); only connectivity may still improve the worst faces
+    # vertices are final (on the input surface); remove the very short edges projection can leave by
+    # collapsing them onto an endpoint (no vertex moves), then flip what is still flat
+    collapse_short_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv, S.moved, S.forig,
+                         S.alive, S.mark, S.cnt, _CLEANUP_BELOW, SPLIT_ABOVE, _COS_COLLAPSE, maxval, buf,
+                         buf2, 2, S.tch, False)
     flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO,
-                  _FIX_Q, False)
+                  _FIX_Q, False, S.tch)
     Vo, Fo, So, vo, fo, bf, bo = assemble(S.P, S.F, S.sel, S.alive, S.moved, S.forig, S.vface, S.bary,
                                           S.cnt, nV, F)
     Ao = None

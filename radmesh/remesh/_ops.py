@@ -158,7 +158,7 @@ def _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, 
 
 @njit(cache=True)
 def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive, cnt,
-                     hi):
+                     hi, tch):
     """Split (at the midpoint) every eligible edge longer than ``hi * L_edge`` until none is left.
 
     Each pass splits the edges that are the longest of both their faces (longest-edge bisection), so
@@ -167,11 +167,16 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
     Returns ``(status, n_split)``; status 1 means the arrays are full (grow them and call again).
     """
     total = 0
+    for v in range(cnt[0]):
+        tch[v] = 0
+    pas = 0
     while True:
+        pas += 1
         ns = 0
         f = 0
         while f < cnt[1]:
-            if F[f, 0] >= 0:
+            if F[f, 0] >= 0 and (pas == 1 or tch[F[f, 0]] >= pas - 1 or tch[F[f, 1]] >= pas - 1
+                                 or tch[F[f, 2]] >= pas - 1):
                 for i in range(3):
                     h = 3 * f + i
                     t = opp[h]
@@ -203,6 +208,12 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
                         return 1, total + ns
                     _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive,
                            cnt)
+                    tch[a] = pas
+                    tch[b] = pas
+                    tch[c] = pas
+                    tch[cnt[0] - 1] = pas
+                    if t != -1:
+                        tch[d] = pas
                     ns += 1
                     break
             f += 1
@@ -213,8 +224,93 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
 
 
 @njit(cache=True)
+def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, F, opp, vhe, mark, cnt,
+                 buf, buf2):
+    """Link condition, new edge lengths and face-normal turns for collapsing r into s at p."""
+    # cheap test first: the new edges to the opposite vertices
+    dx = P[c, 0] - px
+    dy = P[c, 1] - py
+    dz = P[c, 2] - pz
+    if dx * dx + dy * dy + dz * dz > Le2:
+        return False, 0, 0
+    if not bedge:
+        dx = P[d, 0] - px
+        dy = P[d, 1] - py
+        dz = P[d, 2] - pz
+        if dx * dx + dy * dy + dz * dz > Le2:
+            return False, 0, 0
+    nr = fan(r, opp, vhe, buf)
+    ns = fan(s, opp, vhe, buf2)
+    if nr < 0 or ns < 0:
+        return False, 0, 0
+    # link condition: a and b share exactly the vertices opposite the edge
+    st = cnt[2]
+    cnt[2] += 2
+    for k in range(nr):
+        g = buf[k]
+        mark[_tgt(F, g)] = st
+        mark[_src(F, prv(g))] = st
+    common = 0
+    for k in range(ns):
+        g = buf2[k]
+        x = _tgt(F, g)
+        if x != r and mark[x] == st:
+            common += 1
+            mark[x] = st + 1
+        x = _src(F, prv(g))
+        if x != r and mark[x] == st:
+            common += 1
+            mark[x] = st + 1
+    if common != (1 if bedge else 2):
+        return False, 0, 0
+    # geometric checks on every surviving face around r (and around s if s moves)
+    for pass_ in range(2):
+        if pass_ == 0:
+            n = nr
+        else:
+            if not smove:
+                break
+            n = ns
+        for k in range(n):
+            g = buf[k] if pass_ == 0 else buf2[k]
+            fg = g // 3
+            if fg == f0 or fg == f1:
+                continue
+            x0 = F[fg, 0]
+            x1 = F[fg, 1]
+            x2 = F[fg, 2]
+            ox, oy, oz = _fnormal(P, x0, x1, x2)
+            # rotate the face so the moving corner (r or s) comes first: (p, y, z)
+            if x0 == r or x0 == s:
+                y = x1
+                z = x2
+            elif x1 == r or x1 == s:
+                y = x2
+                z = x0
+            else:
+                y = x0
+                z = x1
+            ax = P[y, 0] - px
+            ay = P[y, 1] - py
+            az = P[y, 2] - pz
+            bx = P[z, 0] - px
+            by = P[z, 1] - py
+            bz = P[z, 2] - pz
+            if ax * ax + ay * ay + az * az > Le2 or bx * bx + by * by + bz * bz > Le2:
+                return False, 0, 0
+            nx, ny, nz = _cross(ax, ay, az, bx, by, bz)
+            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+            on = np.sqrt(ox * ox + oy * oy + oz * oz)
+            if nn <= 1e-14 * Le2:
+                return False, 0, 0
+            if nx * ox + ny * oy + nz * oz <= cos_min * nn * on:
+                return False, 0, 0
+    return True, nr, ns
+
+
+@njit(cache=True)
 def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mark, cnt, hi, cos_min,
-                  maxval, buf, buf2):
+                  maxval, buf, buf2, allow_mid):
     f0 = h // 3
     i = h % 3
     a = F[f0, i]
@@ -243,100 +339,47 @@ def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mar
         newval = val[a] + val[b] - 4
     if newval < 3 or newval > maxval:
         return False
+    Le = 0.5 * (Lv[a] + Lv[b]) * hi
+    Le2 = Le * Le
+    ok = False
+    nr = 0
+    ns = 0
+    s = -1
+    r = -1
     px = 0.0
     py = 0.0
     pz = 0.0
-    if not pa and not pb:
-        # keep the older vertex (smaller slot) so input vertices survive where they can
-        if a < b:
-            s = a
-            r = b
-        else:
-            s = b
-            r = a
-        px = 0.5 * (P[a, 0] + P[b, 0])
-        py = 0.5 * (P[a, 1] + P[b, 1])
-        pz = 0.5 * (P[a, 2] + P[b, 2])
-        smove = True
-    else:
-        if pa:
-            s = a
-            r = b
-        else:
-            s = b
-            r = a
-        px = P[s, 0]
-        py = P[s, 1]
-        pz = P[s, 2]
-        smove = False
-    nr = fan(r, opp, vhe, buf)
-    ns = fan(s, opp, vhe, buf2)
-    if nr < 0 or ns < 0:
-        return False
-    # link condition: a and b share exactly the vertices opposite the edge
-    st = cnt[2]
-    cnt[2] += 2
-    for k in range(nr):
-        g = buf[k]
-        mark[_tgt(F, g)] = st
-        mark[_src(F, prv(g))] = st
-    common = 0
-    for k in range(ns):
-        g = buf2[k]
-        x = _tgt(F, g)
-        if x != r and mark[x] == st:
-            common += 1
-            mark[x] = st + 1
-        x = _src(F, prv(g))
-        if x != r and mark[x] == st:
-            common += 1
-            mark[x] = st + 1
-    if common != (1 if bedge else 2):
-        return False
-    Le = 0.5 * (Lv[a] + Lv[b]) * hi
-    Le2 = Le * Le
-    q = np.empty((3, 3))
-    # geometric checks on every surviving face around r (and around s if s moves)
-    for pass_ in range(2):
-        if pass_ == 0:
-            n = nr
-        else:
-            if not smove:
+    smove = False
+    for attempt in range(2):
+        if not pa and not pb and allow_mid:
+            if attempt == 1:
                 break
-            n = ns
-        for k in range(n):
-            g = buf[k] if pass_ == 0 else buf2[k]
-            fg = g // 3
-            if fg == f0 or fg == f1:
-                continue
-            x0 = F[fg, 0]
-            x1 = F[fg, 1]
-            x2 = F[fg, 2]
-            ox, oy, oz = _fnormal(P, x0, x1, x2)
-            # new corner positions
-            for j in range(3):
-                xj = F[fg, j]
-                if xj == r or xj == s:
-                    q[j, 0] = px
-                    q[j, 1] = py
-                    q[j, 2] = pz
-                else:
-                    q[j, 0] = P[xj, 0]
-                    q[j, 1] = P[xj, 1]
-                    q[j, 2] = P[xj, 2]
-                    dx = P[xj, 0] - px
-                    dy = P[xj, 1] - py
-                    dz = P[xj, 2] - pz
-                    if dx * dx + dy * dy + dz * dz > Le2:
-                        return False
-            nx, ny, nz = _cross(q[1, 0] - q[0, 0], q[1, 1] - q[0, 1], q[1, 2] - q[0, 2],
-                                q[2, 0] - q[0, 0], q[2, 1] - q[0, 1], q[2, 2] - q[0, 2])
-            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-            on = np.sqrt(ox * ox + oy * oy + oz * oz)
-            if nn <= 1e-14 * Le2:
-                return False
-            if nx * ox + ny * oy + nz * oz <= cos_min * nn * on:
-                return False
+            # keep the older vertex (smaller slot) so input vertices survive where they can
+            s = min(a, b)
+            r = max(a, b)
+            px = 0.5 * (P[a, 0] + P[b, 0])
+            py = 0.5 * (P[a, 1] + P[b, 1])
+            pz = 0.5 * (P[a, 2] + P[b, 2])
+            smove = True
+        else:
+            if pa or pb:
+                if attempt == 1:
+                    break
+                s = a if pa else b
+            else:
+                # both free, no midpoint: try keeping either endpoint
+                s = min(a, b) if attempt == 0 else max(a, b)
+            r = b if s == a else a
+            px = P[s, 0]
+            py = P[s, 1]
+            pz = P[s, 2]
+            smove = False
+        ok, nr, ns = _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, F,
+                                  opp, vhe, mark, cnt, buf, buf2)
+        if ok:
+            break
+    if not ok:
+        return False
     # --- perform the collapse
     o1 = opp[3 * f0 + (i + 1) % 3]
     o2 = opp[3 * f0 + (i + 2) % 3]
@@ -387,16 +430,20 @@ def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mar
 
 @njit(cache=True)
 def collapse_short_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, moved, forig, alive, mark, cnt, lo,
-                         hi, cos_min, maxval, buf, buf2, max_passes):
+                         hi, cos_min, maxval, buf, buf2, max_passes, tch, allow_mid):
     """Collapse eligible edges shorter than ``lo * L_edge``; return the number of collapses.
 
     A collapse is rejected when it would create an edge longer than ``hi * L_edge``, turn a face normal
     by more than ``acos(cos_min)``, break the link condition (non-manifold result) or leave a vertex of
     valence < 3. Locked and boundary vertices keep their position (a boundary edge collapses to its
-    midpoint).
+    midpoint). With ``allow_mid=False`` the survivor always keeps its position (no re-projection
+    needed).
     """
     total = 0
-    for _ in range(max_passes):
+    # tch[v] = the pass in which v's neighbourhood last changed; later passes only retry edges there
+    for v in range(cnt[0]):
+        tch[v] = 0
+    for pas in range(1, max_passes + 1):
         nc = 0
         for f in range(cnt[1]):
             if F[f, 0] < 0:
@@ -410,11 +457,20 @@ def collapse_short_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, moved, forig, a
                 b = F[f, (i + 1) % 3]
                 if not (sel[a] and sel[b]):
                     continue
+                if pas > 1 and tch[a] < pas - 1 and tch[b] < pas - 1:
+                    continue
                 L = 0.5 * (Lv[a] + Lv[b]) * lo
                 if _d2(P, a, b) >= L * L:
                     continue
                 if _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mark, cnt,
-                                 hi, cos_min, maxval, buf, buf2):
+                                 hi, cos_min, maxval, buf, buf2, allow_mid):
+                    # the survivor's new one-ring
+                    s = a if alive[a] else b
+                    n = fan(s, opp, vhe, buf)
+                    tch[s] = pas
+                    for k in range(n):
+                        tch[_tgt(F, buf[k])] = pas
+                        tch[_src(F, prv(buf[k]))] = pas
                     nc += 1
                     break
         total += nc
@@ -437,14 +493,15 @@ def _edge_exists(c, d, F, opp, vhe, buf):
 
 @njit(cache=True)
 def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min_q_ratio, fix_q,
-                  use_valence):
+                  use_valence, tch):
     """Flip interior edges among selected vertices when that lowers the valence excess.
 
     Target valence is 6 inside and 4 on a boundary. A flip is rejected when the new edge exists, a
     valence would drop below 3, a new face is degenerate or turns against the old ones, or the worse new
-    triangle's quality is below ``min_q_ratio`` times the worse old one. An edge whose worse triangle has
-    face quality below ``fix_q`` is also flipped when that raises the worse quality (this removes the
-    flat triangles that projection onto creases can leave). ``use_valence=False`` keeps only that
+    triangle's quality is below ``min_q_ratio`` times the worse old one (or below ``fix_q`` and worse than
+    before). An edge whose worse triangle has face quality below ``fix_q`` is also flipped when that
+    raises the worse quality by 5 % (this removes the flat triangles that projection onto creases can
+    leave), whatever it does to the valences. ``use_valence=False`` keeps only that
     quality rule. Returns the number of flips.
     """
     total = 0
@@ -461,10 +518,14 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 q = 3.4641016151377544 * np.sqrt(ux * ux + uy * uy + uz * uz) / (
                     _d2(P, x, y) + _d2(P, y, z) + _d2(P, z, x))
                 badf[f] = q < fix_q
-    for _ in range(max_passes):
+    for v in range(cnt[0]):
+        tch[v] = 0
+    for pas in range(1, max_passes + 1):
         nfl = 0
         for f in range(nF):
             if F[f, 0] < 0:
+                continue
+            if pas > 1 and tch[F[f, 0]] < pas - 1 and tch[F[f, 1]] < pas - 1 and tch[F[f, 2]] < pas - 1:
                 continue
             for i in range(3):
                 h = 3 * f + i
@@ -518,12 +579,13 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 r1 = 3.4641016151377544 * np.sqrt(m1x * m1x + m1y * m1y + m1z * m1z) / (ldb + lbc + lcd)
                 qnew = min(r0, r1)
                 if vgood:
-                    if qnew < min_q_ratio * qold:
+                    # a valence flip may not make a new triangle below fix_q (that the quality rule
+                    # would flip back)
+                    if qnew < min_q_ratio * qold or (qnew < fix_q and qnew < qold):
                         continue
                 else:
-                    # quality rule: the worse triangle must get clearly better, valence excess may grow
-                    # by at most 2
-                    if qnew <= 1.05 * qold or after > before + 2:
+                    # quality rule: the worse triangle must get clearly better
+                    if qnew <= 1.05 * qold:
                         continue
                 if _edge_exists(c, d, F, opp, vhe, buf):
                     continue
@@ -560,6 +622,10 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 val[b] -= 1
                 val[c] += 1
                 val[d] += 1
+                tch[a] = pas
+                tch[b] = pas
+                tch[c] = pas
+                tch[d] = pas
                 vhe[a] = 3 * f
                 vhe[d] = 3 * f + 1
                 vhe[c] = 3 * f + 2
