@@ -361,6 +361,19 @@ def test_non_manifold_vertex_raises_naming_it():
         remesh(V, F, 0.1)
 
 
+def test_inconsistent_orientation_raises():
+    # two faces using the directed edge 0->1 (one of them is flipped)
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0]], float)
+    F = np.array([[0, 1, 2], [0, 1, 3]])
+    with pytest.raises(MeshError, match="vertex 0|vertex 1"):
+        remesh(V, F, 0.1)
+    # with a third face on the reverse direction it is a non-manifold edge
+    V = np.vstack([V, [0, 0, 1]])
+    F = np.array([[0, 1, 2], [0, 1, 3], [1, 0, 4]])
+    with pytest.raises(MeshError, match=r"edge \(0, 1\)"):
+        remesh(V, F, 0.1)
+
+
 def test_degenerate_face_raises():
     V, F = icosphere(1)
     F = F.copy()

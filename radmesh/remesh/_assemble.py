@@ -64,6 +64,37 @@ def assemble(P, F, sel, alive, moved, forig, vface, bary, cnt, nV0, F0):
 
 
 @njit(cache=True)
+def selected_area_and_lock(V, F, sel):
+    """Total area of faces with a selected vertex, and the lock mask (unselected, or sharing a face
+    with an unselected vertex)."""
+    nV = V.shape[0]
+    lock = np.empty(nV, np.bool_)
+    for v in range(nV):
+        lock[v] = not sel[v]
+    area = 0.0
+    for f in range(F.shape[0]):
+        a = F[f, 0]
+        b = F[f, 1]
+        c = F[f, 2]
+        if sel[a] or sel[b] or sel[c]:
+            ux = V[b, 0] - V[a, 0]
+            uy = V[b, 1] - V[a, 1]
+            uz = V[b, 2] - V[a, 2]
+            wx = V[c, 0] - V[a, 0]
+            wy = V[c, 1] - V[a, 1]
+            wz = V[c, 2] - V[a, 2]
+            nx = uy * wz - uz * wy
+            ny = uz * wx - ux * wz
+            nz = ux * wy - uy * wx
+            area += 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
+        if not (sel[a] and sel[b] and sel[c]):
+            lock[a] = True
+            lock[b] = True
+            lock[c] = True
+    return area, lock
+
+
+@njit(cache=True)
 def input_maps(F0, nV0, opp0):
     """Vertex-to-face CSR of the input, the first incident face per vertex, and the boundary-walk links
     (previous / next boundary half-edge, -1 for interior half-edges) plus each vertex's outgoing

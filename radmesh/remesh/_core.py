@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from radmesh.remesh._assemble import assemble, input_maps
+from radmesh.remesh._assemble import assemble, input_maps, selected_area_and_lock
 from radmesh.remesh._ops import collapse_short_edges, flip_valences, split_long_edges, tangential_smooth
 from radmesh.remesh._project import interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
@@ -236,9 +236,7 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     if iterations == 0 or not sel.any() or len(F) == 0:
         return _identity_result(V, F, sel, A)
 
-    lock = ~sel
-    touch = ~sel[F].all(1)
-    lock[F[touch].ravel()] = True
+    a_sel, lock = selected_area_and_lock(V, F, sel)
     vstart, vfaces, vface, bout, bprev, bnext = input_maps(F, nV, opp0)
     # sharp boundary corners (turning by more than ~30 degrees) are kept where they are
     bv = np.nonzero(bout >= 0)[0]
@@ -254,10 +252,6 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
         lock[bv[cosang < _CORNER_COS]] = True
 
     # capacity from the selected area and the smallest target
-    l0 = V[F[:, 1]] - V[F[:, 0]]
-    l1 = V[F[:, 2]] - V[F[:, 0]]
-    area = 0.5 * np.linalg.norm(np.cross(l0, l1), axis=1)
-    a_sel = float(area[sel[F].any(1)].sum())
     lmin = float(Lv[sel].min())
     est = int(min(a_sel / (0.433 * lmin ** 2), 5e7))  # faces of an ideal mesh at the target
     capF = len(F) + int(1.6 * est) + 1024

@@ -62,21 +62,25 @@ def _build(F, nV):
         start[v + 1] += start[v]
     fill = start[:-1].copy()
     out = np.empty(H, np.int64)
-    for h in range(H):
-        s = F[h // 3, h % 3]
-        out[fill[s]] = h
-        fill[s] += 1
+    outt = np.empty(H, np.int64)
+    for f in range(nF):
+        for j in range(3):
+            s = F[f, j]
+            out[fill[s]] = 3 * f + j
+            outt[fill[s]] = F[f, (j + 1) % 3]
+            fill[s] += 1
     for h in range(H):
         a = F[h // 3, h % 3]
         b = F[h // 3, (h % 3 + 1) % 3]
         # (a directed edge used twice shows up either as two twins of its reverse, below, or as two
         # boundary half-edges leaving the same vertex, which the fan check reports)
+        if opp[h] >= 0:
+            continue  # set from its twin already
         cnt = 0
         for k in range(start[b], start[b + 1]):
-            g = out[k]
-            if F[g // 3, (g % 3 + 1) % 3] == a:
+            if outt[k] == a:
                 cnt += 1
-                opp[h] = g
+                opp[h] = out[k]
         if cnt > 1:
             if nbad < 64:
                 bad[nbad, 0] = 1
@@ -85,6 +89,19 @@ def _build(F, nV):
                 bad[nbad, 3] = h // 3
                 nbad += 1
             opp[h] = -1
+        elif cnt == 1:
+            g = opp[h]
+            if opp[g] >= 0:
+                # g is already the twin of another a->b: the directed edge is used twice
+                if nbad < 64:
+                    bad[nbad, 0] = 1
+                    bad[nbad, 1] = min(a, b)
+                    bad[nbad, 2] = max(a, b)
+                    bad[nbad, 3] = h // 3
+                    nbad += 1
+                opp[h] = -1
+            else:
+                opp[g] = h
     if nbad > 0:
         return opp, vhe, val, vb, bad[:nbad]
     for v in range(nV):
