@@ -80,6 +80,7 @@ class TargetGuidance(Guidance):
     """
 
     kind = "target"
+    deterministic = True  # the same images and views always give the same loss (no noise, no t)
 
     def __init__(self, target: Any, *, silhouette_weight: float = 1.0, device: Any = "cpu", seed: int = 0,
                  background: float = 1.0, backend: str | None = None) -> None:
@@ -104,6 +105,7 @@ class TargetGuidance(Guidance):
         self._V = torch.as_tensor(self.vertices, dtype=torch.float32, device=self.device)
         self._F = torch.as_tensor(self.faces.astype(np.int32), device=self.device)
         self._topology = None  # the reference's faces never change: its AA topology hash is built once
+        self._cache: tuple | None = None  # (key tensors, resolution, result) of the last reference render
 
     def attach(self, normalization: Any) -> None:
         """Put the reference into the run's normalized frame (idempotent: always from the source)."""
@@ -119,11 +121,20 @@ class TargetGuidance(Guidance):
             from radmesh.render import topology_hash
 
             self._topology = topology_hash(self._F)
+        # The run takes the loss several times per epoch on one set of views: render the reference once.
+        key = (cameras.mvp, getattr(lights, "position", None), getattr(lights, "power", None))
+        c = self._cache
+        if c is not None and c[1] == tuple(resolution) and all(
+                (a is None and b is None) or (a is not None and b is not None and a.shape == b.shape
+                                               and torch.equal(a, b)) for a, b in zip(c[0], key)):
+            return c[2]
         kw: dict[str, Any] = dict(resolution=resolution, background=self.background, return_alpha=True,
                                   topology_hash=self._topology)
         if self.backend is not None:
             kw["backend"] = self.backend
-        return render_views(self._V, self._F, cameras, lights, **kw)
+        out = render_views(self._V, self._F, cameras, lights, **kw)
+        self._cache = (tuple(k.clone() if k is not None else None for k in key), tuple(resolution), out)
+        return out
 
     def loss(self, images: torch.Tensor, *, epoch: int = 0, cameras: Any = None, lights: Any = None,
              alpha: torch.Tensor | None = None) -> torch.Tensor:

@@ -316,13 +316,24 @@ class Run:
         terms: dict[str, float] = {}
         nan_grads = 0
         tm["loss"] = tm["backward"] = tm["step"] = 0.0
+        # A deterministic guidance (the offline target) gives the same gradient on every pass over
+        # the same renders, so later passes reuse the first one instead of another backward.
+        reuse = bool(getattr(self.guidance, "deterministic", False))
+        g_first: torch.Tensor | None = None
         for k in range(oc.accum_steps):
-            t = time.perf_counter()
-            loss = self.guidance.loss(images, epoch=epoch, cameras=cams, lights=lights, alpha=alpha)
-            tm["loss"] += time.perf_counter() - t
-            t = time.perf_counter()
-            loss.backward(retain_graph=k < oc.accum_steps - 1)
-            tm["backward"] += time.perf_counter() - t
+            if reuse and g_first is not None:
+                t = time.perf_counter()
+                self.q.grad = g_first * (1 if oc.zero_between else k + 1)
+                tm["backward"] += time.perf_counter() - t
+            else:
+                t = time.perf_counter()
+                loss = self.guidance.loss(images, epoch=epoch, cameras=cams, lights=lights, alpha=alpha)
+                tm["loss"] += time.perf_counter() - t
+                t = time.perf_counter()
+                loss.backward(retain_graph=(k < oc.accum_steps - 1) and not reuse)
+                tm["backward"] += time.perf_counter() - t
+                if reuse and self.q.grad is not None:
+                    g_first = self.q.grad.detach().clone()
             t = time.perf_counter()
             nan_grads += self.adam.sanitize_grad()
             self.adam.step()
