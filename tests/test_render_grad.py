@@ -171,3 +171,26 @@ def test_monolithic_cpu_render_matches_public_primitives():
     scale = float(V2.grad.abs().max())
     assert scale > 0.1
     torch.testing.assert_close(Vt.grad, V2.grad, atol=1e-4 * scale, rtol=0)
+
+
+def test_live_graphs_keep_their_buffers():
+    """Recycled image buffers are never reused while a graph that saved them is alive."""
+    V, F = _torus()
+    cams = orbit_cameras([30, 55], [20, 200], 2.4, 60)
+    lights = Lights(torch.tensor([[1.5, 2.0, 1.0], [-1.0, 2.0, -1.5]]), torch.tensor([5.0, 5.0]))
+
+    def grad_alone(Vn):
+        Vt = torch.tensor(Vn, dtype=torch.float32, requires_grad=True)
+        render_views(Vt, F, cams, lights, resolution=32).square().sum().backward()
+        return Vt.grad
+
+    ga, gb = grad_alone(V), grad_alone(V * 1.1)
+    Va = torch.tensor(V, dtype=torch.float32, requires_grad=True)
+    Vb = torch.tensor(V * 1.1, dtype=torch.float32, requires_grad=True)
+    ia = render_views(Va, F, cams, lights, resolution=32)
+    ib = render_views(Vb, F, cams, lights, resolution=32)
+    ib.square().sum().backward()
+    ia.square().sum().backward(retain_graph=True)
+    assert torch.equal(Va.grad, ga) and torch.equal(Vb.grad, gb)
+    ia.square().sum().backward()  # the retained graph still has its own buffers
+    assert torch.equal(Va.grad, 2 * ga)

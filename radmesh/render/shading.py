@@ -21,7 +21,7 @@ from radmesh.render.cameras import Cameras
 from radmesh.render.interpolate import interpolate_pixels
 from radmesh.render.lights import Lights, default_lights
 from radmesh.render import _kernels as K
-from radmesh.render._workspace import scratch, scratch_zeros
+from radmesh.render._workspace import Lease, scratch, scratch_zeros
 from radmesh.render.rasterize import RasterizeCPU, rasterize, visibility_cpu
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
 
@@ -90,10 +90,11 @@ class _RenderCPU(torch.autograd.Function):
         pos = np.empty((B, nv, 4), dtype=f32)
         SK.project_kernel(Vd, M, pos)
         ids = visibility_cpu(pos, tri_np, H, W, reuse=True)
-        rast = np.empty((B, H, W, 4), dtype=f32)
+        lease = Lease()  # image-sized arrays kept for the backward, recycled with the graph
+        rast = lease.take((B, H, W, 4), f32)
         K.rast_from_ids_kernel(pos, tri_np, ids, rast, np.zeros((B, 1, 1, 4), f32), False)
         N, P, G = vn.astype(f32), Vd.astype(f32), fn.astype(f32)
-        color = np.empty((B, H, W, 4), dtype=f32)
+        color = lease.take((B, H, W, 4), f32)
         SK.shade_forward_kernel(rast, tri_np, N, P, G, c, lp, pw, np.zeros((1, 3), f32), False,
                                 bgn, color)
         scr = np.empty((B, nv, 3))
@@ -104,6 +105,7 @@ class _RenderCPU(torch.autograd.Function):
         K.aa_forward_kernel(color, rast, scr, tri_np, sil, out, True)
         ctx.arrs = (Vd, tri_np, sil, M, c, lp, pw, vn, fn, vl, fl, pos, rast, N, P, G, color,
                     scr)
+        ctx.lease = lease
         rgb = np.ascontiguousarray(out[:, :3])
         alpha = np.ascontiguousarray(out[:, 3:])
         return torch.from_numpy(rgb), torch.from_numpy(alpha)
