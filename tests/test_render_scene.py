@@ -175,6 +175,17 @@ def test_bad_input_errors_and_empty_mesh():
     assert torch.all(Vt.grad == 0)
 
 
+def test_camera_inside_the_mesh_skips_triangles_behind_the_eye():
+    V, F = sphere(3)
+    cams = orbit_cameras([10, 0], [20, 90], [0.5, 3.0], 70)  # the first camera is inside
+    Vt = torch.tensor(V, dtype=torch.float32, requires_grad=True)
+    img, alpha = render_views(Vt, F, cams, resolution=32, return_alpha=True)
+    assert torch.isfinite(img).all() and torch.isfinite(alpha).all()
+    assert float(alpha[0].detach().mean()) > 0.99  # surrounded by the (two-sided) sphere
+    img.sum().backward()
+    assert torch.isfinite(Vt.grad).all()
+
+
 @pytest.mark.skipif(nvdiffrast_status()[0], reason="nvdiffrast is installed and usable here")
 def test_missing_nvdiffrast_error_says_how_to_install():
     V, F = sphere(1)

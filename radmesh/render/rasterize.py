@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from radmesh.errors import RenderError
 from radmesh.render import _kernels as K
 from radmesh.render._workspace import scratch
 from radmesh.render._validate import check_pos, check_resolution, check_tri
@@ -93,6 +94,9 @@ def rasterize(pos: torch.Tensor, tri, resolution=(512, 512), *, backend: str = "
         return dr.rasterize(nvdiffrast_context(pos.device), pos.contiguous(), tri_t, (H, W),
                             grad_db=grad_db)
     tri_np = check_tri(tri, pos.shape[1])
+    if tri_np.shape[0] >= 2 ** 24:
+        raise RenderError(f"{tri_np.shape[0]} triangles: the CPU backend stores triangle ids as "
+                          "float32 in rast and supports at most 2**24 - 1 of them")
     device = pos.device
     rast, rast_db = RasterizeCPU.apply(pos.cpu(), tri_np, H, W)
     if device.type != "cpu":
