@@ -16,11 +16,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import radmesh  # noqa: E402,F401  (first: it sets OMP_WAIT_POLICY before torch loads libgomp)
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
 
 def main() -> None:
@@ -45,7 +46,7 @@ def main() -> None:
     Vn, _ = normalize(mesh.vertices)
     top = np.argmax(Vn[:, 1] - 0.5 * np.abs(Vn[:, 0]))
     d = np.linalg.norm(Vn - Vn[top], axis=1)
-    sel = d < 0.3
+    sel = d < 0.45
     N = vertex_normals(mesh.vertices, mesh.faces)
     scale = np.ptp(mesh.vertices, axis=0).max() / 2
     T = mesh.vertices + N * (0.3 * scale * np.exp(-(d / 0.18) ** 2))[:, None]

@@ -6,6 +6,12 @@
 from __future__ import annotations
 
 import os
+
+# Before anything imports torch: radmesh sets OMP_WAIT_POLICY=PASSIVE (see radmesh/__init__.py), and
+# the tests never reach the network.
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+import radmesh  # noqa: E402,F401
 from pathlib import Path
 
 import numpy as np
