@@ -3,6 +3,11 @@
 Per view: clip positions → :func:`rasterize` → smooth normals and world positions interpolated at
 the covered pixels → two-sided Lambert (gray albedo 0.5, ``max(0, n·l)/π · power``, point light,
 no ambient) → composited on the background → :func:`antialias` → rows flipped to top-down.
+
+On the CPU backend the whole gray render is one autograd node (:class:`_RenderCPU`, numba forward
+and backward); per-vertex colours, ``antialiased=False`` and CUDA/nvdiffrast go through the
+modular path (public primitives + :func:`shade_torch`), which tests check against each other.
+Cameras are square (aspect 1): a non-square ``resolution`` stretches the view.
 """
 
 from __future__ import annotations
@@ -13,15 +18,15 @@ import numpy as np
 import torch
 
 from radmesh.errors import RenderError
-from radmesh.render._validate import check_resolution, check_tri
+from radmesh.render import _kernels as K
 from radmesh.render import _shade_kernels as SK
+from radmesh.render._validate import check_resolution, check_tri
+from radmesh.render._workspace import Lease, scratch, scratch_zeros
 from radmesh.render.antialias import AntialiasCPU, antialias
 from radmesh.render.backend import resolve_backend
 from radmesh.render.cameras import Cameras
 from radmesh.render.interpolate import interpolate_pixels
 from radmesh.render.lights import Lights, default_lights
-from radmesh.render import _kernels as K
-from radmesh.render._workspace import Lease, scratch, scratch_zeros
 from radmesh.render.rasterize import RasterizeCPU, rasterize, visibility_cpu
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
 
