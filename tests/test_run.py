@@ -226,3 +226,27 @@ def test_nan_geometry_stops_with_message(cap_problem, tmp_path):
     with pytest.raises(RunError, match="NaN"):
         run.step()
     assert (tmp_path / "n" / "snapshots" / "rmsh0-epoch0.npz").is_file()
+
+
+@pytest.mark.slow
+def test_layers_lengths_and_snapshot_roundtrip(grown):
+    from radmesh.run.layers import ALL_LAYERS, FACE_LAYERS
+
+    run, _, _, out = grown
+    lay = run.layers()
+    assert set(lay) == set(ALL_LAYERS)
+    for name, arr in lay.items():
+        n = len(run.faces) if name in FACE_LAYERS else len(run.vertices)
+        assert arr.shape == (n,), name
+    np.testing.assert_array_equal(lay["face_quality"], face_quality(run.vertices, run.faces))
+    assert lay["displacement"][~run.selection].max() == 0.0
+    # right after the final remesh q is at rest: unit scale, no rotation
+    np.testing.assert_allclose(lay["scale"], 1.0, atol=1e-6)
+    assert lay["rotation_angle"].max() < 1e-2
+    assert lay["optimizer_activity"].max() > 0
+    for s in run.snapshots:
+        disk = load_snapshot(s.path)
+        assert set(disk.layers) == set(ALL_LAYERS)
+        for name in ALL_LAYERS:
+            np.testing.assert_array_equal(disk.layers[name], s.layers[name])
+        assert disk.layers["face_quality"].shape == (s.n_faces,)

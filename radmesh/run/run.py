@@ -398,6 +398,12 @@ class Run:
         self.remesh_count = index
         return index
 
+    def layers(self, names: Any = None) -> dict[str, np.ndarray]:
+        """Per-vertex / per-face attribute layers of the current state (see ``radmesh.run.layers``)."""
+        from radmesh.run.layers import compute_layers
+
+        return compute_layers(self, names)
+
     def run(self, callback: Any = None) -> dict:
         """Step until done (``callback(info)`` after each epoch), then :meth:`finish`."""
         while not self.done:
@@ -407,7 +413,7 @@ class Run:
         return self.finish()
 
     # ------------------------------------------------------------------ persistence
-    def _state_arrays(self, *, with_q: bool) -> dict[str, Any]:
+    def _state_arrays(self, *, with_q: bool, layers: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
         d: dict[str, Any] = {
             "deform_by_csd_cfg": self.config.to_json(),
             "dataset_cfg": json.dumps({"mesh": self.source_path, "local": self.local}),
@@ -434,6 +440,8 @@ class Run:
                                         "preprocess_seconds": self.preprocess_seconds,
                                         "source_path": self.source_path}),
         }
+        for name, arr in (layers or {}).items():
+            d[f"layer_{name}"] = arr
         grng = getattr(self.guidance, "rng_state", None)
         if grng is not None:
             d["radmesh_guidance_rng"] = tensor_blob(grng())
@@ -444,15 +452,16 @@ class Run:
 
     def _take_snapshot(self, index: int, epoch: int) -> None:
         path = None
+        layers = self.layers()
         if self.out_dir is not None:
             path = self.out_dir / "snapshots" / f"rmsh{index}-epoch{epoch}.npz"
-            write_state(path, self._state_arrays(with_q=False))
+            write_state(path, self._state_arrays(with_q=False, layers=layers))
             ck = self.out_dir / "checkpoint.npz"
             if ck.exists():
                 ck.unlink()  # the snapshot is newer
         self.snapshots.append(Snapshot(index, epoch, self.base_vertices.copy(), self.faces.copy(),
                                        self.selection.copy(), self.face_origin.copy(),
-                                       self.original_xyz.copy(), path))
+                                       self.original_xyz.copy(), path, layers))
 
     def save(self, dir: str | Path | None = None) -> Path:
         """Write a resumable checkpoint of the current state (any epoch) and the log."""

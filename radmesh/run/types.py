@@ -51,6 +51,7 @@ class Snapshot:
     face_origin: np.ndarray
     original_xyz: np.ndarray
     path: Path | None = None
+    layers: dict[str, np.ndarray] = field(default_factory=dict)  # see radmesh.run.layers
 
     @property
     def n_faces(self) -> int:
@@ -76,6 +77,7 @@ def load_snapshot(path: str | Path) -> Snapshot:
             oxyz = np.asarray(z[key], dtype=np.float64) if key in z else V.copy()
             index = int(z["radmesh_remesh_index"]) if "radmesh_remesh_index" in z else -1
             epoch = int(z["radmesh_epoch"]) if "radmesh_epoch" in z else 0
+            layers = {k[len("layer_"):]: np.asarray(z[k]) for k in z.files if k.startswith("layer_")}
     except (OSError, KeyError, ValueError) as e:
         raise RunError(f"cannot read snapshot {path}: {e}") from None
-    return Snapshot(index, epoch, V, F, sel, fo, oxyz, path)
+    return Snapshot(index, epoch, V, F, sel, fo, oxyz, path, layers)
