@@ -157,3 +157,23 @@ def test_interpolate_values_batched_and_derivatives():
     assert (fdx - ref).abs().max() < 1e-3
     with pytest.raises(RenderError, match="rast_db"):
         interpolate(attr, rast, F, diff_attrs="all")
+
+
+def test_interpolate_attribute_gradient_is_the_barycentric_scatter():
+    V, F = sphere(1)
+    cams = orbit_cameras([20], [60], 2.5, 60)
+    rast, _ = rasterize(clip(V, cams.mvp), F.astype(np.int32), (24, 24))
+    attr = torch.rand(len(V), 2, generator=torch.Generator().manual_seed(0), requires_grad=True)
+    w = torch.rand(1, 24, 24, 2, generator=torch.Generator().manual_seed(1))
+    out, _ = interpolate(attr, rast, F.astype(np.int32))
+    (out * w).sum().backward()
+    ref = torch.zeros(len(V), 2, dtype=torch.float64)
+    r = rast[0].reshape(-1, 4).double()
+    ww = w[0].reshape(-1, 2).double()
+    for p in torch.nonzero(r[:, 3] > 0).flatten().tolist():
+        t = F[int(r[p, 3]) - 1]
+        u, v = float(r[p, 0]), float(r[p, 1])
+        for corner, bary in zip(t, (u, v, 1 - u - v)):
+            ref[corner] += bary * ww[p]
+    assert float(ref.abs().max()) > 1.0
+    torch.testing.assert_close(attr.grad.double(), ref, atol=1e-5, rtol=1e-5)

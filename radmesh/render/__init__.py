@@ -6,6 +6,12 @@ Scene: :func:`sample_cameras`, :func:`orbit_cameras`, :func:`default_lights`,
 
 The CUDA backend is optional: ``pip install git+https://github.com/NVlabs/nvdiffrast.git
 --no-build-isolation`` on a CUDA machine; ``backend="auto"`` then uses it for CUDA tensors.
+
+What the CPU backend does not reproduce of nvdiffrast: range mode (``pos`` must be (B,V,4)),
+gradients through ``rast_db`` (its values are computed), textures and depth peeling, and
+near-plane clipping (triangles with a vertex at w <= 0 are skipped). Like nvdiffrast, antialias
+only looks at the edges of the triangle covering a pixel, so a silhouette owned by a sliver
+triangle that covers neither pixel centre of a pair is not blended.
 """
 
 from radmesh.render.antialias import antialias
