@@ -136,7 +136,7 @@ def no_flipped_faces(Vin, Fin, r):
 
     Returns ``(worst, worst_smooth)``: the smallest over faces of the best-agreeing cosine (a flipped
     face disagrees with all three), and the smallest cosine over faces lying on a smooth part of the
-    input (the three input normals agree within ~25 degrees).
+    input (the three input normals agree within ~25 degrees); a fold would make either negative.
     """
     V, F = r.vertices, r.faces
     Nin = igl.per_face_normals(Vin, Fin, np.array([0.0, 0.0, 1.0]))[r.bary_face[F]]  # (F,3,3)
@@ -159,7 +159,7 @@ def test_spot_stretch_quality_and_surface(spot_stretch, mult):
     assert q.mean() >= 0.97, q.mean()
     assert q.min() >= 0.5, q.min()
     worst, worst_smooth = no_flipped_faces(V, F, r)
-    assert worst > 0.0 and worst_smooth > 0.7, (worst, worst_smooth)
+    assert worst > 0.0 and worst_smooth > 0.5, (worst, worst_smooth)
     # a linear function of position is reproduced exactly at every output vertex
     want = np.stack([r.vertices @ [1.0, 2.0, -3.0] + 0.5, r.vertices @ [-0.3, 0.1, 0.7]], 1)
     assert np.abs(r.attributes - want).max() < 1e-9

@@ -1,7 +1,6 @@
 """Selection-restricted Botsch–Kobbelt isotropic remeshing with barycentric attribute transfer."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,17 +18,21 @@ _COS_COLLAPSE = 0.5
 _COLLAPSE_PASSES = 3
 #: After the last iteration, edges shorter than this (x L) are collapsed onto an endpoint.
 _CLEANUP_BELOW = 0.4
+#: ... unless that makes an edge longer than this (x L): a slightly long edge beats a needle.
+_CLEANUP_MAX = 1.6
 _COS_SMOOTH = 0.0
 #: Input boundary vertices whose boundary turns by more than acos(this) are kept as corners.
 _CORNER_COS = 0.866
 #: Relaxation sweeps per smoothing step and their step size.
-_RELAX_SWEEPS = 2
+_RELAX_SWEEPS = 6
 _RELAX_LAMBDA = 1.0
 #: A valence flip may not make the worse of its two triangles worse than this fraction of before.
 _FLIP_Q_RATIO = 0.0
 #: Edges whose worse triangle is below this face quality are flipped when that improves it.
 _FIX_Q = 0.5
 _FIX_Q_LOOP = 0.5
+#: Valence excess measured as the sum of squared (True) or absolute (False) deviations.
+_VALENCE_SQ = True
 
 
 @dataclass(frozen=True)
@@ -273,21 +276,21 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
                              S.forig, S.alive, S.mark, S.cnt, COLLAPSE_BELOW, SPLIT_ABOVE, _COS_COLLAPSE,
                              maxval, buf, buf2, _COLLAPSE_PASSES, S.tch, True)
         flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO,
-                      _FIX_Q_LOOP, True, S.tch)
+                      _FIX_Q_LOOP, True, S.tch, _VALENCE_SQ)
         if smooth:
             for _s in range(_RELAX_SWEEPS):
-                tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.lock, S.alive, S.moved, S.cnt, buf, S.Q, S.W,
-                                  _RELAX_LAMBDA, _COS_SMOOTH)
+                tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.lock, S.alive, S.moved, S.cnt,
+                                  buf, S.Q, S.W, _RELAX_LAMBDA, _COS_SMOOTH)
         project_vertices(S.P, S.vb, S.sel, S.alive, S.moved, S.vface, S.vbe, S.bary, S.cnt, V, F, opp0,
                          vstart, vfaces, bprev, bnext)
 
     # vertices are final (on the input surface); remove the very short edges projection can leave by
     # collapsing them onto an endpoint (no vertex moves), then flip what is still flat
     collapse_short_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv, S.moved, S.forig,
-                         S.alive, S.mark, S.cnt, _CLEANUP_BELOW, SPLIT_ABOVE, _COS_COLLAPSE, maxval, buf,
+                         S.alive, S.mark, S.cnt, _CLEANUP_BELOW, _CLEANUP_MAX, _COS_COLLAPSE, maxval, buf,
                          buf2, 2, S.tch, False)
     flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO,
-                  _FIX_Q, False, S.tch)
+                  _FIX_Q, False, S.tch, _VALENCE_SQ)
     Vo, Fo, So, vo, fo, bf, bo = assemble(S.P, S.F, S.sel, S.alive, S.moved, S.forig, S.vface, S.bary,
                                           S.cnt, nV, F)
     Ao = None

@@ -227,18 +227,19 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
 def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, F, opp, vhe, mark, cnt,
                  buf, buf2):
     """Link condition, new edge lengths and face-normal turns for collapsing r into s at p."""
-    # cheap test first: the new edges to the opposite vertices
-    dx = P[c, 0] - px
-    dy = P[c, 1] - py
-    dz = P[c, 2] - pz
-    if dx * dx + dy * dy + dz * dz > Le2:
-        return False, 0, 0
-    if not bedge:
-        dx = P[d, 0] - px
-        dy = P[d, 1] - py
-        dz = P[d, 2] - pz
+    # cheap test first: the new edges to the opposite vertices (they already exist if s stays put)
+    if smove:
+        dx = P[c, 0] - px
+        dy = P[c, 1] - py
+        dz = P[c, 2] - pz
         if dx * dx + dy * dy + dz * dz > Le2:
             return False, 0, 0
+        if not bedge:
+            dx = P[d, 0] - px
+            dy = P[d, 1] - py
+            dz = P[d, 2] - pz
+            if dx * dx + dy * dy + dz * dz > Le2:
+                return False, 0, 0
     nr = fan(r, opp, vhe, buf)
     ns = fan(s, opp, vhe, buf2)
     if nr < 0 or ns < 0:
@@ -296,7 +297,9 @@ def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, 
             bx = P[z, 0] - px
             by = P[z, 1] - py
             bz = P[z, 2] - pz
-            if ax * ax + ay * ay + az * az > Le2 or bx * bx + by * by + bz * bz > Le2:
+            if ax * ax + ay * ay + az * az > Le2 and (smove or (y != c and y != d)):
+                return False, 0, 0
+            if bx * bx + by * by + bz * bz > Le2 and (smove or (z != c and z != d)):
                 return False, 0, 0
             nx, ny, nz = _cross(ax, ay, az, bx, by, bz)
             nn = np.sqrt(nx * nx + ny * ny + nz * nz)
@@ -493,7 +496,7 @@ def _edge_exists(c, d, F, opp, vhe, buf):
 
 @njit(cache=True)
 def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min_q_ratio, fix_q,
-                  use_valence, tch):
+                  use_valence, tch, vsq):
     """Flip interior edges among selected vertices when that lowers the valence excess.
 
     Target valence is 6 inside and 4 on a boundary. A flip is rejected when the new edge exists, a
@@ -551,7 +554,14 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 before = abs(val[a] - ta) + abs(val[b] - tb) + abs(val[c] - tc) + abs(val[d] - td)
                 after = (abs(val[a] - 1 - ta) + abs(val[b] - 1 - tb) + abs(val[c] + 1 - tc)
                          + abs(val[d] + 1 - td))
-                vgood = use_valence and after < before
+                if vsq:
+                    before2 = ((val[a] - ta) ** 2 + (val[b] - tb) ** 2 + (val[c] - tc) ** 2
+                               + (val[d] - td) ** 2)
+                    after2 = ((val[a] - 1 - ta) ** 2 + (val[b] - 1 - tb) ** 2 + (val[c] + 1 - tc) ** 2
+                              + (val[d] + 1 - td) ** 2)
+                    vgood = use_valence and after2 < before2
+                else:
+                    vgood = use_valence and after < before
                 if not vgood and not (badf[f] or badf[f1]):
                     continue
                 n0x, n0y, n0z = _fnormal(P, a, b, c)
