@@ -224,6 +224,47 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
 
 
 @njit(cache=True)
+def _faces_ok(r, s, px, py, pz, smove, c, d, f0, f1, Le2, cos_min, P, F, fb, n):
+    """New edge lengths and normal turns of the faces in fan ``fb`` when r and s merge at p."""
+    for k in range(n):
+        fg = fb[k] // 3
+        if fg == f0 or fg == f1:
+            continue
+        x0 = F[fg, 0]
+        x1 = F[fg, 1]
+        x2 = F[fg, 2]
+        ox, oy, oz = _fnormal(P, x0, x1, x2)
+        # rotate the face so the moving corner (r or s) comes first: (p, y, z)
+        if x0 == r or x0 == s:
+            y = x1
+            z = x2
+        elif x1 == r or x1 == s:
+            y = x2
+            z = x0
+        else:
+            y = x0
+            z = x1
+        ax = P[y, 0] - px
+        ay = P[y, 1] - py
+        az = P[y, 2] - pz
+        bx = P[z, 0] - px
+        by = P[z, 1] - py
+        bz = P[z, 2] - pz
+        if ax * ax + ay * ay + az * az > Le2 and (smove or (y != c and y != d)):
+            return False
+        if bx * bx + by * by + bz * bz > Le2 and (smove or (z != c and z != d)):
+            return False
+        nx, ny, nz = _cross(ax, ay, az, bx, by, bz)
+        nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+        on = np.sqrt(ox * ox + oy * oy + oz * oz)
+        if nn <= 1e-14 * Le2:
+            return False
+        if nx * ox + ny * oy + nz * oz <= cos_min * nn * on:
+            return False
+    return True
+
+
+@njit(cache=True)
 def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, F, opp, vhe, mark, cnt,
                  buf, buf2):
     """Link condition, new edge lengths and face-normal turns for collapsing r into s at p."""
@@ -241,8 +282,13 @@ def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, 
             if dx * dx + dy * dy + dz * dz > Le2:
                 return False, 0, 0
     nr = fan(r, opp, vhe, buf)
+    if nr < 0:
+        return False, 0, 0
+    # geometry around r first (the most frequent rejection), then the link condition, then around s
+    if not _faces_ok(r, s, px, py, pz, smove, c, d, f0, f1, Le2, cos_min, P, F, buf, nr):
+        return False, 0, 0
     ns = fan(s, opp, vhe, buf2)
-    if nr < 0 or ns < 0:
+    if ns < 0:
         return False, 0, 0
     # link condition: a and b share exactly the vertices opposite the edge
     st = cnt[2]
@@ -264,50 +310,8 @@ def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, 
             mark[x] = st + 1
     if common != (1 if bedge else 2):
         return False, 0, 0
-    # geometric checks on every surviving face around r (and around s if s moves)
-    for pass_ in range(2):
-        if pass_ == 0:
-            n = nr
-        else:
-            if not smove:
-                break
-            n = ns
-        for k in range(n):
-            g = buf[k] if pass_ == 0 else buf2[k]
-            fg = g // 3
-            if fg == f0 or fg == f1:
-                continue
-            x0 = F[fg, 0]
-            x1 = F[fg, 1]
-            x2 = F[fg, 2]
-            ox, oy, oz = _fnormal(P, x0, x1, x2)
-            # rotate the face so the moving corner (r or s) comes first: (p, y, z)
-            if x0 == r or x0 == s:
-                y = x1
-                z = x2
-            elif x1 == r or x1 == s:
-                y = x2
-                z = x0
-            else:
-                y = x0
-                z = x1
-            ax = P[y, 0] - px
-            ay = P[y, 1] - py
-            az = P[y, 2] - pz
-            bx = P[z, 0] - px
-            by = P[z, 1] - py
-            bz = P[z, 2] - pz
-            if ax * ax + ay * ay + az * az > Le2 and (smove or (y != c and y != d)):
-                return False, 0, 0
-            if bx * bx + by * by + bz * bz > Le2 and (smove or (z != c and z != d)):
-                return False, 0, 0
-            nx, ny, nz = _cross(ax, ay, az, bx, by, bz)
-            nn = np.sqrt(nx * nx + ny * ny + nz * nz)
-            on = np.sqrt(ox * ox + oy * oy + oz * oz)
-            if nn <= 1e-14 * Le2:
-                return False, 0, 0
-            if nx * ox + ny * oy + nz * oz <= cos_min * nn * on:
-                return False, 0, 0
+    if smove and not _faces_ok(r, s, px, py, pz, smove, c, d, f0, f1, Le2, cos_min, P, F, buf2, ns):
+        return False, 0, 0
     return True, nr, ns
 
 
