@@ -15,7 +15,7 @@ SPLIT_ABOVE = 4.0 / 3.0
 COLLAPSE_BELOW = 4.0 / 5.0
 #: A collapse or smoothing move may turn a face normal by at most acos(this).
 _COS_COLLAPSE = 0.5
-_COLLAPSE_PASSES = 3
+_COLLAPSE_PASSES = 1  # one sweep over the edges per iteration (BK); later iterations catch the rest
 #: After the last iteration, edges shorter than this (x L) are collapsed onto an endpoint.
 _CLEANUP_BELOW = 0.4
 #: ... unless that makes an edge longer than this (x L): a slightly long edge beats a needle.
