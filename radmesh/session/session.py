@@ -27,7 +27,7 @@ import json
 import shutil
 import tempfile
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -40,6 +40,7 @@ from radmesh.session.tree import EditNode
 from radmesh.session.worker import RunWorker
 
 SESSION_VERSION = 1
+TEXTURE_FILE = "texture.png"
 
 
 @dataclass
@@ -70,6 +71,8 @@ class NodeGeometry:
     uv_origin: np.ndarray
     normalization: Any
     epoch: int = 0
+    layers: dict = field(default_factory=dict)
+    original_xyz: np.ndarray | None = None
 
 
 class Session:
@@ -87,9 +90,10 @@ class Session:
             V, F = mesh.vertices, mesh.faces
             uvs = getattr(mesh, "corner_uvs", None)
             src = getattr(mesh, "source_path", None)
+            tex_path = getattr(mesh, "texture_path", None)
         else:
             V, F = mesh
-            uvs, src = None, None
+            uvs, src, tex_path = None, None, None
         V = np.ascontiguousarray(np.asarray(V, dtype=np.float64))
         F = np.ascontiguousarray(np.asarray(F, dtype=np.int64))
         if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3 or len(V) == 0 or len(F) == 0:
@@ -111,6 +115,12 @@ class Session:
         if self.corner_uvs is not None:
             arrays["corner_uvs"] = self.corner_uvs
         atomic_savez(self.directory / "original.npz", **arrays)
+        self.has_texture = False
+        if tex_path is not None and self.corner_uvs is not None:
+            from radmesh.texture import load_texture
+
+            self._texture = load_texture(tex_path)     # MeshError if unreadable
+            self._write_texture(self._texture)
         self.save()
 
     # ---------------------------------------------------------------------------- persistence
@@ -134,6 +144,7 @@ class Session:
         self.directory = d
         self.original_vertices, self.original_faces, self.corner_uvs = V, F, uvs
         self.source_path = meta.get("source_path")
+        self.has_texture = bool(meta.get("texture")) and (d / TEXTURE_FILE).exists() and uvs is not None
         self.nodes = {}
         for nd in meta["nodes"]:
             node = EditNode.from_dict(nd)
@@ -155,6 +166,7 @@ class Session:
     def to_json(self) -> str:
         with self._lock:
             return json.dumps({"version": SESSION_VERSION, "source_path": self.source_path,
+                               "texture": TEXTURE_FILE if self.has_texture else None,
                                "current": self.current, "next_id": self._next_id,
                                "nodes": [n.to_dict() for n in self.nodes.values()]}, indent=1)
 
@@ -225,10 +237,13 @@ class Session:
         if e.kind == "snapshot":
             s = load_snapshot(e.path)
             Vn, F, sel, fo, epoch = s.vertices, s.faces, s.selection, s.face_origin, s.epoch
+            layers, oxyz = dict(s.layers), s.original_xyz
         else:
             with np.load(e.path, allow_pickle=False) as z:
                 Vn, F, sel, fo = (np.asarray(z[k]) for k in ("vertices", "faces", "selection", "face_origin"))
                 epoch = int(z["epoch"])
+                layers = {k[len("layer_"):]: np.asarray(z[k]) for k in z.files if k.startswith("layer_")}
+                oxyz = np.asarray(z["original_xyz"]) if "original_xyz" in z.files else None
         with np.load(self.node_dir(node_id) / "base.npz", allow_pickle=False) as z:
             base_origin = np.asarray(z["base_origin"], dtype=np.int64)
         fo = np.asarray(fo, dtype=np.int64)
@@ -236,8 +251,10 @@ class Session:
         uv = np.where(ok, base_origin[np.clip(fo, 0, len(base_origin) - 1)], -1)
         uv[np.asarray(sel, bool)[F].any(axis=1)] = -1
         V = norm.inverse(Vn) if norm is not None else np.asarray(Vn, dtype=np.float64)
+        if oxyz is not None:
+            oxyz = np.asarray(norm.inverse(oxyz) if norm is not None else oxyz, dtype=np.float64)
         return NodeGeometry(np.asarray(V), np.asarray(Vn, dtype=np.float64), np.asarray(F, dtype=np.int64),
-                            np.asarray(sel, bool), uv, norm, epoch)
+                            np.asarray(sel, bool), uv, norm, epoch, layers, oxyz)
 
     def new_edit(self, parent: str, snapshot: int = -1, *, selection: np.ndarray | None,
                  prompt: str = "", negative_prompt: str = "", preset: str = "local",
@@ -401,10 +418,15 @@ class Session:
             self.save()
 
     def _write_result(self, node_id: str, run: Any) -> None:
+        extra: dict[str, np.ndarray] = {}
+        if hasattr(run, "layers"):
+            extra.update({f"layer_{k}": v for k, v in run.layers().items()})
+        if getattr(run, "original_xyz", None) is not None:
+            extra["original_xyz"] = np.asarray(run.original_xyz, np.float64)
         atomic_savez(self.node_dir(node_id) / "result.npz", vertices=np.asarray(run.vertices, np.float64),
                      faces=np.asarray(run.faces, np.int64), selection=np.asarray(run.selection, bool),
                      face_origin=np.asarray(getattr(run, "face_origin", np.full(len(run.faces), -1)), np.int64),
-                     epoch=np.int64(run.epoch))
+                     epoch=np.int64(run.epoch), **extra)
 
     def mark_error(self, node_id: str, message: str) -> None:
         """Record a failed run (called by the GUI on an ``"error"`` update)."""
@@ -439,8 +461,84 @@ class Session:
             keep = g.uv_origin >= 0
             uv[keep] = self.corner_uvs[g.uv_origin[keep]]
             kwargs["corner_uvs"] = uv
+            if self.has_texture and path.suffix.lower() == ".obj":
+                kwargs["texture_path"] = self.directory / TEXTURE_FILE
         save_mesh(path, g.vertices, g.faces, **kwargs)
         return path
+
+    # ---------------------------------------------------------------------------- textures
+    def texture(self) -> np.ndarray | None:
+        """The input's texture image ``(H,W,3|4) uint8`` (row 0 = top), or None."""
+        if not self.has_texture:
+            return None
+        tex = getattr(self, "_texture", None)
+        if tex is None:
+            from radmesh.texture import load_texture
+
+            tex = self._texture = load_texture(self.directory / TEXTURE_FILE)
+        return tex
+
+    def _write_texture(self, tex: np.ndarray) -> None:
+        import io
+
+        from PIL import Image
+
+        from radmesh.atomic import atomic_write_bytes
+
+        buf = io.BytesIO()
+        Image.fromarray(tex).save(buf, format="PNG")
+        atomic_write_bytes(self.directory / TEXTURE_FILE, buf.getvalue())
+        self.has_texture = True
+
+    def kept_uvs(self, node_id: str, index: int = -1) -> tuple[np.ndarray, np.ndarray]:
+        """``(corner_uvs (F,3,2), kept (F,) bool)`` of a timeline entry: the input's corner UVs,
+        bit-identical, on the faces outside every edit (``kept``); zeros elsewhere."""
+        if self.corner_uvs is None:
+            raise MeshError("this session's mesh has no UVs (load an OBJ with vt coordinates)")
+        g = self.geometry(node_id, index)
+        kept = g.uv_origin >= 0
+        uv = np.zeros((len(g.faces), 3, 2))
+        uv[kept] = self.corner_uvs[g.uv_origin[kept]]
+        return uv, kept
+
+    def textured(self, node_id: str, index: int = -1, *, fill: str = "nearest") -> "TexturedGeometry":
+        """Timeline entry ``index`` with a complete atlas: kept faces keep the input's UVs, the
+        edited and remesh-made faces are unwrapped with xatlas into a free region of the texture
+        (``radmesh.texture.unwrap_new_faces``). Works on untextured meshes too (all faces new,
+        neutral atlas)."""
+        from radmesh.texture import unwrap_new_faces
+
+        g = self.geometry(node_id, index)
+        if self.corner_uvs is None:
+            uv, kept = None, np.zeros(len(g.faces), bool)
+        else:
+            uv, kept = self.kept_uvs(node_id, index)
+        uv2, tex, rep = unwrap_new_faces(g.normalized, g.faces, uv, ~kept, self.texture(), fill=fill,
+                                         return_report=True)
+        return TexturedGeometry(g.vertices, g.faces, uv2, tex, kept, rep)
+
+    def export_textured(self, node_id: str, path: str | Path, index: int = -1, *,
+                        fill: str = "nearest") -> tuple[Path, Path, Path]:
+        """Write timeline entry ``index`` as OBJ + MTL + PNG (user's units) with the new
+        geometry unwrapped (see :meth:`textured`). Returns the three paths."""
+        from radmesh.texture import export_textured_obj
+
+        t = self.textured(node_id, index, fill=fill)
+        return export_textured_obj(path, t.vertices, t.faces, t.corner_uvs, t.texture)
+
+
+@dataclass
+class TexturedGeometry:
+    """A mesh with a complete atlas: ``vertices (V,3)`` (user's units), ``faces (F,3)``,
+    ``corner_uvs (F,3,2)``, ``texture (H,W,C) uint8``, ``kept (F,) bool`` (faces whose UVs are the
+    input's), ``report`` (``radmesh.texture.UnwrapReport``)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    corner_uvs: np.ndarray
+    texture: np.ndarray
+    kept: np.ndarray
+    report: Any
 
 
 @dataclass
