@@ -250,3 +250,56 @@ def test_layers_lengths_and_snapshot_roundtrip(grown):
         for name in ALL_LAYERS:
             np.testing.assert_array_equal(disk.layers[name], s.layers[name])
         assert disk.layers["face_quality"].shape == (s.n_faces,)
+
+
+class _Flaky:
+    """Wraps a guidance: poisons some gradient entries with NaN, or raises Ctrl-C at an epoch."""
+
+    def __init__(self, inner, *, nan_epochs=(), interrupt_at=None):
+        self.inner, self.nan_epochs, self.interrupt_at = inner, set(nan_epochs), interrupt_at
+        self.last_terms = {}
+
+    def attach(self, norm):
+        self.inner.attach(norm)
+
+    def loss(self, images, *, epoch, cameras, lights=None, alpha=None):
+        if epoch == self.interrupt_at:
+            raise KeyboardInterrupt
+        loss = self.inner.loss(images, epoch=epoch, cameras=cameras, lights=lights, alpha=alpha)
+        self.last_terms = self.inner.last_terms
+        if epoch in self.nan_epochs:
+            # d/dx of 0*sqrt(x-x-1) is NaN wherever it is evaluated
+            h, w = images.shape[-2] // 2, images.shape[-1] // 2
+            c = images[:, :, h - 1:h + 1, w - 1:w + 1]  # pixels on the mesh, so the NaN reaches q
+            loss = loss + 0.0 * torch.sqrt(c - c.detach() - 1).sum()
+        return loss
+
+
+def test_nan_gradients_are_zeroed_and_logged(cap_problem, tmp_path):
+    V, F, T, sel, target = cap_problem
+    cfg = _config(4, 100, **{"guidance.kind": "target", "guidance.target": str(target),
+                             "remesh.enabled": "false", "inflate.enabled": "false"})
+    g = _Flaky(make_guidance("target", **cfg.guidance_options()), nan_epochs={2})
+    run = Run((V, F), sel, cfg, g, out_dir=tmp_path / "r")
+    infos = [run.step() for _ in range(4)]
+    assert [i.nan_grads > 0 for i in infos] == [False, True, False, False]
+    assert torch.isfinite(run.q).all() and np.isfinite(run.vertices).all()
+    rows = (tmp_path / "r" / "log.csv").read_text().strip().splitlines()
+    col = rows[0].split(",").index("nan_grads")
+    assert [int(r.split(",")[col]) > 0 for r in rows[1:]] == [False, True, False, False]
+
+
+def test_ctrl_c_writes_checkpoint_and_resumes(cap_problem, tmp_path):
+    from radmesh.cli import _drive
+
+    V, F, T, sel, target = cap_problem
+    cfg = _config(6, 4, **{"guidance.kind": "target", "guidance.target": str(target)})
+    inner = make_guidance("target", **cfg.guidance_options())
+    run = Run((V, F), sel, cfg, _Flaky(inner, interrupt_at=3), out_dir=tmp_path / "k")
+    assert _drive(run, quiet=True) == 130
+    assert (tmp_path / "k" / "checkpoint.npz").is_file()
+    back = Run.resume(tmp_path / "k", guidance=inner)
+    assert back.epoch == 2 and back.resumed_from.name == "checkpoint.npz"
+    while not back.done:
+        back.step()
+    assert back.epoch == 6 and back.remesh_count == 2

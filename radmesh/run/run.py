@@ -494,7 +494,8 @@ class Run:
 
     def _log_row(self, h: EpochInfo, names: list[str]) -> str:
         vals = [str(h.epoch), f"{h.loss:.8g}"] + [f"{h.losses.get(n, float('nan')):.8g}" for n in names]
-        vals += [str(h.faces), str(h.vertices), f"{h.seconds:.4f}", str(int(h.remeshed)), f"{h.lr:.6g}"]
+        vals += [str(h.faces), str(h.vertices), f"{h.seconds:.4f}", str(int(h.remeshed)), f"{h.lr:.6g}",
+                 str(h.nan_grads)]
         return ",".join(vals)
 
     def _append_log(self, info: EpochInfo) -> None:
@@ -516,7 +517,7 @@ class Run:
         from radmesh.atomic import atomic_write_text
 
         names = self._log_columns()
-        header = ",".join(["epoch", "loss", *names, "faces", "vertices", "seconds", "remeshed", "lr"])
+        header = ",".join(["epoch", "loss", *names, "faces", "vertices", "seconds", "remeshed", "lr", "nan_grads"])
         rows = [self._log_row(h, names) for h in self.history]
         atomic_write_text(self.out_dir / "log.csv", "\n".join([header, *rows]) + "\n")
         self._log_header_written = True
