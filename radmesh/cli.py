@@ -48,21 +48,10 @@ def _build_config(a: argparse.Namespace, has_selection: bool):
 
     preset = a.preset or ("local" if has_selection else "global")
     cfg = RunConfig.from_file(a.config, preset=preset) if a.config else RunConfig.preset(preset)
-    ov = list(a.overrides)
-    if a.prompt is not None:
-        ov.append(f"guidance.prompt={a.prompt}")
-    if a.negative is not None:
-        ov.append(f"guidance.negative_prompt={a.negative}")
-    if a.guidance is not None:
-        ov.append(f"guidance.kind={a.guidance}")
-    if a.target is not None:
-        ov.append(f"guidance.target={os.path.abspath(a.target)}")
-    if a.epochs is not None:
-        ov.append(f"epochs={a.epochs}")
-    if a.seed is not None:
-        ov.append(f"seed={a.seed}")
-    if a.device is not None:
-        ov.append(f"device={a.device}")
+    flags = {"guidance.prompt": a.prompt, "guidance.negative_prompt": a.negative, "guidance.kind": a.guidance,
+             "guidance.target": os.path.abspath(a.target) if a.target is not None else None,
+             "epochs": a.epochs, "seed": a.seed, "device": a.device}
+    ov = list(a.overrides) + [f"{k}={v}" for k, v in flags.items() if v is not None]
     cfg = cfg.with_overrides(ov) if ov else cfg
     cfg.validate()
     if cfg.guidance.kind == "target" and not cfg.guidance.target:
