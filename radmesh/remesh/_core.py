@@ -25,6 +25,7 @@ _COS_SMOOTH = 0.0
 _CORNER_COS = 0.866
 #: Relaxation sweeps per smoothing step and their step size.
 _RELAX_SWEEPS = 6
+_RELAX_SWEEPS_EARLY = 6  # in iterations before the last
 _RELAX_LAMBDA = 1.0
 #: A valence flip may not make the worse of its two triangles worse than this fraction of before.
 _FLIP_Q_RATIO = 0.0
@@ -264,7 +265,7 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     buf = np.empty(2 * maxval + 16, np.int64)
     buf2 = np.empty(2 * maxval + 16, np.int64)
 
-    for _ in range(iterations):
+    for it in range(iterations):
         while True:
             status, _n = split_long_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv,
                                           S.vface, S.vbe, S.moved, S.forig, S.alive, S.cnt, SPLIT_ABOVE,
@@ -278,7 +279,7 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
         flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO,
                       _FIX_Q_LOOP, True, S.tch, _VALENCE_SQ)
         if smooth:
-            for _s in range(_RELAX_SWEEPS):
+            for _s in range(_RELAX_SWEEPS if it == iterations - 1 else _RELAX_SWEEPS_EARLY):
                 tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.lock, S.alive, S.moved, S.cnt,
                                   buf, S.Q, S.W, _RELAX_LAMBDA, _COS_SMOOTH)
         project_vertices(S.P, S.vb, S.sel, S.alive, S.moved, S.vface, S.vbe, S.bary, S.cnt, V, F, opp0,
