@@ -288,6 +288,21 @@ def test_per_vertex_target_length():
     assert right > 4 * left
 
 
+def test_array_growth_gives_identical_result(monkeypatch):
+    import radmesh.remesh._core as core
+    V, F = icosphere(2)
+    sel = V[:, 1] > -0.3
+    A = V[:, :2].copy()
+    ref = remesh(V, F, 0.06, iterations=3, selection=sel, attributes=A)
+    monkeypatch.setattr(core, "_CAPACITY", 0.0)  # start with almost no spare room: forces growth
+    r = remesh(V, F, 0.06, iterations=3, selection=sel, attributes=A)
+    assert len(ref.faces) > 4 * len(F)
+    for name in ("vertices", "faces", "selection", "attributes", "face_origin", "vertex_origin", "bary",
+                 "bary_face"):
+        assert np.array_equal(getattr(r, name), getattr(ref, name)), name
+    check_common(V, F, r, sel_in=sel, attrs=A)
+
+
 def test_smooth_false_and_zero_iterations():
     V, F = icosphere(2)
     r0 = remesh(V, F, 0.1, iterations=0)

@@ -10,6 +10,8 @@ from radmesh.remesh._ops import collapse_short_edges, flip_valences, split_long_
 from radmesh.remesh._project import interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
 
+#: Spare room in the working arrays, in faces of an ideal mesh at the target (they grow if needed).
+_CAPACITY = 1.6
 #: Botsch–Kobbelt bounds relative to the target length.
 SPLIT_ABOVE = 4.0 / 3.0
 COLLAPSE_BELOW = 4.0 / 5.0
@@ -111,7 +113,8 @@ class _State:
         self.F = grow(F, capF, -1)
         self.forig = grow(np.arange(nF, dtype=np.int64), capF, -1)
         self.opp = grow(opp, 3 * capF, -1)
-        self.cnt = np.array([nV, nF, 1], np.int64)
+        # n_vertices, n_faces, stamp, and the resume point of an interrupted split call (face, pass, n)
+        self.cnt = np.array([nV, nF, 1, 0, 0, 0], np.int64)
 
     def grow(self):
         capV = int(self.P.shape[0] * 1.6) + 64
@@ -258,8 +261,8 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     # capacity from the selected area and the smallest target
     lmin = float(Lv[sel].min())
     est = int(min(a_sel / (0.433 * lmin ** 2), 5e7))  # faces of an ideal mesh at the target
-    capF = len(F) + int(1.6 * est) + 1024
-    capV = nV + int(0.8 * est) + 512
+    capF = len(F) + int(_CAPACITY * est) + 1024
+    capV = nV + int(0.5 * _CAPACITY * est) + 512
     S = _State(V, F, opp0, vhe, val, vb, sel, lock, Lv, vface, bout, capV, capF)
     maxval = max(32, 2 * int(val.max()))
     buf = np.empty(2 * maxval + 16, np.int64)

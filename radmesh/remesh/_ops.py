@@ -164,16 +164,22 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
     Each pass splits the edges that are the longest of both their faces (longest-edge bisection), so
     repeated passes never create slivers.
 
-    Returns ``(status, n_split)``; status 1 means the arrays are full (grow them and call again).
+    Returns ``(status, n_split)``; status 1 means the arrays are full: grow them and call again, and the
+    call resumes exactly where it stopped (so the result does not depend on the initial capacity).
     """
     total = 0
-    for v in range(cnt[0]):
-        tch[v] = 0
-    pas = 0
-    while True:
-        pas += 1
+    if cnt[4] == 0:
+        # fresh call (cnt[3:6] hold the position of a call interrupted by full arrays)
+        for v in range(cnt[0]):
+            tch[v] = 0
+        pas = 1
         ns = 0
         f = 0
+    else:
+        f = cnt[3]
+        pas = cnt[4]
+        ns = cnt[5]
+    while True:
         while f < cnt[1]:
             if F[f, 0] >= 0 and (pas == 1 or tch[F[f, 0]] >= pas - 1 or tch[F[f, 1]] >= pas - 1
                                  or tch[F[f, 2]] >= pas - 1):
@@ -205,6 +211,9 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
                         if lab < _d2(P, a, d) or lab < _d2(P, d, b):
                             continue
                     if cnt[0] + 1 > P.shape[0] or cnt[1] + 2 > F.shape[0]:
+                        cnt[3] = f
+                        cnt[4] = pas
+                        cnt[5] = ns
                         return 1, total + ns
                     _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive,
                            cnt)
@@ -220,6 +229,10 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
         total += ns
         if ns == 0:
             break
+        pas += 1
+        ns = 0
+        f = 0
+    cnt[4] = 0
     return 0, total
 
 
