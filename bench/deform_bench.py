@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import radmesh  # noqa: F401  (first: it sets OMP_WAIT_POLICY=PASSIVE before torch loads libgomp)
 import numpy as np
 import torch
 
