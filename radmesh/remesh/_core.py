@@ -31,6 +31,8 @@ _RELAX_SWEEPS_EARLY = 6  # in iterations before the last
 _RELAX_LAMBDA = 1.0
 #: A valence flip may not make the worse of its two triangles worse than this fraction of before.
 _FLIP_Q_RATIO = 0.0
+#: Sweeps over the edges in each flip step (later sweeps only revisit where flips happened).
+_FLIP_PASSES = 4
 #: Edges whose worse triangle is below this face quality are flipped when that improves it.
 _FIX_Q = 0.5
 _FIX_Q_LOOP = 0.5
@@ -279,8 +281,8 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
         collapse_short_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv, S.moved,
                              S.forig, S.alive, S.mark, S.cnt, COLLAPSE_BELOW, SPLIT_ABOVE, _COS_COLLAPSE,
                              maxval, buf, buf2, _COLLAPSE_PASSES, S.tch, True)
-        flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO,
-                      _FIX_Q_LOOP, True, S.tch, _VALENCE_SQ)
+        flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, _FLIP_PASSES,
+                      _FLIP_Q_RATIO, _FIX_Q_LOOP, True, S.tch, _VALENCE_SQ)
         if smooth:
             for _s in range(_RELAX_SWEEPS if it == iterations - 1 else _RELAX_SWEEPS_EARLY):
                 tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.lock, S.alive, S.moved, S.cnt,
@@ -293,8 +295,8 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     collapse_short_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv, S.moved, S.forig,
                          S.alive, S.mark, S.cnt, _CLEANUP_BELOW, _CLEANUP_MAX, _COS_COLLAPSE, maxval, buf,
                          buf2, 2, S.tch, False)
-    flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, 4, _FLIP_Q_RATIO,
-                  _FIX_Q, False, S.tch, _VALENCE_SQ)
+    flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, _FLIP_PASSES,
+                  _FLIP_Q_RATIO, _FIX_Q, False, S.tch, _VALENCE_SQ)
     Vo, Fo, So, vo, fo, bf, bo = assemble(S.P, S.F, S.sel, S.alive, S.moved, S.forig, S.vface, S.bary,
                                           S.cnt, nV, F)
     Ao = None
