@@ -10,6 +10,8 @@ import os
 import sys
 from pathlib import Path
 
+import radmesh  # noqa: F401 - first: sets OMP_WAIT_POLICY=PASSIVE before torch/numba load OpenMP
+
 NO_DISPLAY_MESSAGE = (
     "radmesh-viewer needs a display, and none was found (DISPLAY / WAYLAND_DISPLAY are unset).\n"
     "  * To run an edit without a GUI, use `radmesh run`:  radmesh run MESH --prompt TEXT --select SEL.npy --out DIR\n"

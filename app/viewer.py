@@ -19,9 +19,17 @@ from app.camera import CameraView
 from app.lasso import LassoTool, lasso_select
 from app.selection_ops import grow_geodesic, grow_rings, load_selection, save_selection
 from radmesh.errors import RadmeshError
+from radmesh.run.layers import FACE_LAYERS as _FACE_LAYERS
 from radmesh.session import RunWorker, Session
 
 MESH = "mesh"
+CORR = "on original surface"
+LAYER_SELECTION = "selection colours"
+LAYER_TEXTURE = "texture"
+CMAPS = {"selection": "blues", "displacement": "viridis", "displacement_original": "viridis",
+         "scale": "coolwarm", "rotation_angle": "magma", "optimizer_activity": "inferno",
+         "face_quality": "turbo", "face_origin": "rainbow", "preserved": "coolwarm"}
+RANGES = {"selection": (0.0, 1.0), "preserved": (0.0, 1.0), "face_quality": (0.0, 1.0)}
 SELECTED_RGB = np.array([0.95, 0.30, 0.08])
 UNSELECTED_RGB = np.array([0.78, 0.78, 0.78])
 PANEL_W = 380
@@ -30,16 +38,26 @@ PANEL_W = 380
 @dataclass
 class ViewerOptions:
     """Viewer settings. ``fps``: GUI frame-rate cap while idle; ``fps_running`` while a run is
-    stepping (lower leaves CPU to the optimizer); ``torch_threads``: threads for the worker."""
+    stepping (lower leaves CPU to the optimizer); ``torch_threads``: threads for the worker;
+    ``costly_layers_every``: the worker publishes the costly layers (scale, rotation angle) every
+    this many epochs (cheap ones every epoch); ``mesh_refresh_s``: while a run streams positions,
+    upload them to polyscope at most every this many seconds (connectivity changes and the
+    final state are always shown at once)."""
 
     fps: float = 30.0
     fps_running: float = 20.0
     torch_threads: int | None = 1
+    costly_layers_every: int = 5
+    mesh_refresh_s: float = 0.0
     default_mesh: Path = field(default_factory=lambda: Path(__file__).resolve().parent.parent / "assets" / "spot.obj")
 
     def __post_init__(self) -> None:
         if self.fps <= 0 or self.fps_running <= 0:
             raise ValueError("fps and fps_running must be positive")
+        if self.costly_layers_every < 1:
+            raise ValueError("costly_layers_every must be >= 1")
+        if self.mesh_refresh_s < 0:
+            raise ValueError("mesh_refresh_s must be >= 0")
 
 
 class Viewer:
@@ -104,6 +122,25 @@ class Viewer:
         self.n_registrations = 0
         self.n_updates = 0
         self._want_mouse = False
+        # attribute layers, texture, correspondence view
+        from radmesh.run.layers import ALL_LAYERS
+
+        self.layers: dict[str, np.ndarray] = {}
+        self.original_xyz: np.ndarray | None = None      # (V,3) user units, current faces
+        self.layer_idx = 0
+        self.fq_threshold = 0.3
+        self.fq_threshold_on = False
+        self.show_correspondence = False
+        self.uv: np.ndarray | None = None                # (F,3,2) shown corner UVs
+        self.texture: np.ndarray | None = None           # (H,W,C) uint8 shown atlas
+        self.uv_kept: np.ndarray | None = None
+        self.unwrapped = False
+        self.export_tex_text = "edited_textured.obj"
+        self._all_layer_names = list(ALL_LAYERS)
+        self.layer_refresh_seconds = 0.0
+        self.n_layer_refreshes = 0
+        self._pending_V: np.ndarray | None = None
+        self._mesh_t = 0.0
         self._load_guidance_list()
         self._open_initial(mesh_path, session_dir)
 
@@ -188,8 +225,12 @@ class Viewer:
             return
         self.node_id, self.tl_index = node_id, index
         self.live = index == len(tl) - 1
+        self.layers, self.original_xyz = {}, None
+        self._pending_V = None
+        self._set_entry_uvs(node_id, index, len(g.faces))
         self.set_mesh(g.vertices, g.faces, np.zeros(len(g.vertices), bool))
         self.shown_selection_of_run = g.selection
+        self.set_layers(g.layers, g.original_xyz)
 
     def set_mesh(self, V: np.ndarray, F: np.ndarray, selection: np.ndarray | None = None) -> None:
         """Register new connectivity (re-registers the polyscope mesh and its quantities)."""
@@ -204,13 +245,170 @@ class Viewer:
         m.set_selection_mode("vertices_only")
         self.n_registrations += 1
         self._refresh_selection()
+        self._refresh_texture()
+        self._refresh_layers()
 
     def update_positions(self, V: np.ndarray) -> None:
         import polyscope as ps
 
         self.V = np.asarray(V, np.float64)
+        self._pending_V = None
+        self._mesh_t = time.perf_counter()
         ps.get_surface_mesh(MESH).update_vertex_positions(self.V)
         self.n_updates += 1
+
+    # ------------------------------------------------------------------------------ layers
+    @property
+    def layer_choices(self) -> list[str]:
+        """The combo's entries: selection colours, the texture (if any), every layer."""
+        return [LAYER_SELECTION] + ([LAYER_TEXTURE] if self.texture is not None else []) + self._all_layer_names
+
+    @property
+    def layer_shown(self) -> str:
+        ch = self.layer_choices
+        return ch[min(self.layer_idx, len(ch) - 1)]
+
+    def show_layer(self, name: str) -> None:
+        """Colour the mesh by ``name`` (a layer, ``"texture"`` or ``"selection colours"``)."""
+        ch = self.layer_choices
+        if name not in ch:
+            self.error(f"no layer {name!r}; choose from {ch}")
+            return
+        self.layer_idx = ch.index(name)
+        self._refresh_selection()
+        self._refresh_texture()
+        self._refresh_layers()
+
+    def set_layers(self, layers: dict[str, np.ndarray] | None, original_xyz: np.ndarray | None = None) -> None:
+        """Take new layer values (from the worker or a scrubbed snapshot) for the shown mesh.
+        Layers whose length no longer fits the mesh are dropped; ``original_xyz (V,3)`` (user
+        units) replaces the correspondence view when given."""
+        nv, nf = len(self.V), len(self.F)
+        keep = {k: v for k, v in self.layers.items() if len(v) == (nf if k in _FACE_LAYERS else nv)}
+        for k, v in (layers or {}).items():
+            v = np.asarray(v, np.float64)
+            if len(v) == (nf if k in _FACE_LAYERS else nv):
+                keep[k] = v
+        self.layers = keep
+        corr_changed = False
+        if original_xyz is not None and len(original_xyz) == nv:
+            self.original_xyz = np.asarray(original_xyz, np.float64)
+            corr_changed = True
+        elif self.original_xyz is not None and len(self.original_xyz) != nv:
+            self.original_xyz, corr_changed = None, True
+        self._refresh_layers(correspondence=corr_changed)
+
+    def _refresh_layers(self, correspondence: bool = True) -> None:
+        import polyscope as ps
+
+        if not ps.has_surface_mesh(MESH):
+            return
+        t0 = time.perf_counter()
+        m = ps.get_surface_mesh(MESH)
+        name = self.layer_shown
+        if name in self.layers:
+            vals = self.layers[name]
+            on = "faces" if name in _FACE_LAYERS else "vertices"
+            kw: dict[str, Any] = {"cmap": CMAPS.get(name, "viridis"), "onscreen_colorbar_enabled": True}
+            if name in RANGES:
+                kw["vminmax"] = RANGES[name]
+            m.add_scalar_quantity(f"layer {name}", vals, defined_on=on, enabled=not self.fq_threshold_on, **kw)
+        fq = self.layers.get("face_quality")
+        if self.fq_threshold_on and fq is not None:
+            col = np.where((fq < self.fq_threshold)[:, None], [0.9, 0.1, 0.1], [0.85, 0.85, 0.85])
+            m.add_color_quantity("FQ below threshold", col, defined_on="faces", enabled=True)
+        if correspondence:
+            self._refresh_correspondence()
+        self.layer_refresh_seconds += time.perf_counter() - t0
+        self.n_layer_refreshes += 1
+
+    @property
+    def fq_below(self) -> int:
+        """How many faces of the shown mesh have FQ below the threshold slider."""
+        fq = self.layers.get("face_quality")
+        return 0 if fq is None else int((fq < self.fq_threshold).sum())
+
+    def correspondence_vertices(self) -> np.ndarray | None:
+        """The correspondence view's vertices: ``original_xyz`` shifted beside the mesh (so both
+        stay visible), or None when no original-surface points are known."""
+        if self.original_xyz is None or len(self.original_xyz) != len(self.V):
+            return None
+        ext = np.ptp(self.V, axis=0) if len(self.V) else np.ones(3)
+        return self.original_xyz + np.array([1.25 * max(float(ext[0]), 1e-9), 0.0, 0.0])
+
+    def _refresh_correspondence(self) -> None:
+        import polyscope as ps
+
+        Vc = self.correspondence_vertices() if self.show_correspondence else None
+        if Vc is None:
+            if ps.has_surface_mesh(CORR):
+                ps.remove_surface_mesh(CORR)
+            return
+        c = ps.register_surface_mesh(CORR, Vc, self.F, smooth_shade=False, edge_width=1.0,
+                                     color=(0.55, 0.7, 0.9))
+        pres = self.layers.get("preserved")
+        if pres is not None:
+            col = np.where(pres[:, None] > 0.5, [0.6, 0.75, 0.95], [0.98, 0.55, 0.1])
+            c.add_color_quantity("preserved vs new", col, defined_on="faces", enabled=True)
+
+    # ------------------------------------------------------------------------------ texture
+    def _set_entry_uvs(self, node_id: str, index: int, n_faces: int) -> None:
+        """The UVs to show for a timeline entry: the input's, kept outside every edit."""
+        s = self.session
+        self.unwrapped = False
+        if s is None or s.corner_uvs is None:
+            self.uv = self.texture = self.uv_kept = None
+            return
+        try:
+            self.uv, self.uv_kept = s.kept_uvs(node_id, index)
+        except RadmeshError as e:
+            self.error(str(e))
+            self.uv = self.uv_kept = None
+        self.texture = s.texture() if self.uv is not None else None
+        if self.uv is not None and len(self.uv) != n_faces:
+            self.uv = self.uv_kept = None
+
+    def _refresh_texture(self) -> None:
+        import polyscope as ps
+
+        if self.uv is None or self.texture is None or len(self.uv) != len(self.F) or not ps.has_surface_mesh(MESH):
+            return
+        m = ps.get_surface_mesh(MESH)
+        m.add_parameterization_quantity("uv", self.uv.reshape(-1, 2), defined_on="corners", enabled=False)
+        img = np.asarray(self.texture)[:, :, :3].astype(np.float32) / 255.0
+        m.add_color_quantity("texture", img, defined_on="texture", param_name="uv", image_origin="upper_left",
+                             enabled=self.layer_shown == LAYER_TEXTURE)
+
+    def unwrap_new_geometry(self) -> bool:
+        """"Unwrap new geometry": xatlas UVs for the faces made or moved by the edits of the shown
+        entry, packed into a free region of the atlas; the result is shown textured."""
+        if self.session is None:
+            return False
+        try:
+            t = self.session.textured(self.node_id, self.tl_index)
+        except RadmeshError as e:
+            self.error(f"unwrap failed: {e}")
+            return False
+        if len(t.faces) != len(self.F):
+            self.error("the shown mesh changed while unwrapping; try again")
+            return False
+        self.uv, self.texture, self.uv_kept, self.unwrapped = t.corner_uvs, t.texture, t.kept, True
+        self.show_layer(LAYER_TEXTURE)
+        self.status = (f"unwrapped {t.report.faces} faces into {t.report.charts} charts "
+                       f"(atlas region {t.report.rect[3]}x{t.report.rect[2]} texels)")
+        return True
+
+    def export_textured(self) -> Path | None:
+        """Write the shown entry as OBJ + MTL + PNG (the new geometry unwrapped)."""
+        if self.session is None:
+            return None
+        try:
+            obj, _, png = self.session.export_textured(self.node_id, self.export_tex_text, self.tl_index)
+        except (RadmeshError, OSError) as e:
+            self.error(f"textured export failed: {e}")
+            return None
+        self.status = f"exported {obj} (+ .mtl, {png.name})"
+        return obj
 
     def _refresh_selection(self) -> None:
         import polyscope as ps
@@ -218,10 +416,14 @@ class Viewer:
         if not ps.has_surface_mesh(MESH):
             return
         col = np.where(self.selection[:, None], SELECTED_RGB, UNSELECTED_RGB)
-        ps.get_surface_mesh(MESH).add_color_quantity("selection", col, defined_on="vertices", enabled=True)
+        on = self.layer_shown == LAYER_SELECTION or self.layer_shown not in self.layers and self.layer_shown != LAYER_TEXTURE
+        ps.get_surface_mesh(MESH).add_color_quantity("selection", col, defined_on="vertices", enabled=on)
 
     def set_selection(self, mask: np.ndarray) -> None:
         self.selection = np.asarray(mask, bool).copy()
+        if self.layer_shown != LAYER_SELECTION:       # editing the selection: show it
+            self.layer_idx = 0
+            self.fq_threshold_on = False
         self._refresh_selection()
 
     # ------------------------------------------------------------------------------ selection
@@ -300,7 +502,8 @@ class Viewer:
                                          target=self.target_text or None, epochs=int(self.epochs),
                                          overrides=self.overrides())
             self.worker = self.session.start(node.id, guidance_factory=guidance_factory,
-                                             torch_threads=self.opt.torch_threads)
+                                             torch_threads=self.opt.torch_threads,
+                                             costly_layers_every=self.opt.costly_layers_every)
         except RadmeshError as e:
             self.error(f"{type(e).__name__}: {e}")
             return False
@@ -314,7 +517,8 @@ class Viewer:
     def resume_node(self) -> bool:
         assert self.session is not None
         try:
-            self.worker = self.session.resume(self.node_id, torch_threads=self.opt.torch_threads)
+            self.worker = self.session.resume(self.node_id, torch_threads=self.opt.torch_threads,
+                                              costly_layers_every=self.opt.costly_layers_every)
         except RadmeshError as e:
             self.error(f"{type(e).__name__}: {e}")
             return False
@@ -352,16 +556,43 @@ class Viewer:
                 continue
             if u.vertices is None or not (self.live and self.node_id == self.worker_node):
                 continue
-            Vu = self.worker_norm.inverse(u.vertices) if self.worker_norm is not None else u.vertices
+            inv = self.worker_norm.inverse if self.worker_norm is not None else (lambda x: x)
+            Vu = inv(u.vertices)
+            oxyz = None if u.original_xyz is None else inv(u.original_xyz)
             if u.faces is not None or len(Vu) != len(self.V) or u.kind == "started":
                 F = u.faces if u.faces is not None else self.F
+                self.layers, self.original_xyz, self._pending_V = {}, None, None
+                self._live_uvs(F, u)
                 self.set_mesh(Vu, F, np.zeros(len(Vu), bool))
                 self.shown_selection_of_run = u.selection
+                self.set_layers(u.layers, oxyz)
             else:
-                self.update_positions(Vu)
+                if time.perf_counter() - self._mesh_t >= self.opt.mesh_refresh_s:
+                    self.update_positions(Vu)
+                else:
+                    self._pending_V = Vu
+                if u.layers:
+                    self.set_layers(u.layers)
+        if (self._pending_V is not None and (w is None or not w.alive or
+                                             time.perf_counter() - self._mesh_t >= self.opt.mesh_refresh_s)):
+            self.update_positions(self._pending_V)
         if ups and self.live and self.session is not None and self.node_id == self.worker_node:
             self.tl_index = max(0, len(self.session.timeline(self.node_id)) - 1)
         return len(ups)
+
+    def _live_uvs(self, F: np.ndarray, u: Any) -> None:
+        """Kept input UVs for a live mesh (from the update's face_origin layer and selection)."""
+        s = self.session
+        self.unwrapped = False
+        if s is None or s.corner_uvs is None or not u.layers or "face_origin" not in u.layers or u.selection is None:
+            self.uv = self.uv_kept = None
+            return
+        try:
+            self.uv, self.uv_kept = s.live_uvs(self.worker_node, np.asarray(F), u.layers["face_origin"], u.selection)
+            self.texture = s.texture()
+        except RadmeshError as e:
+            self.error(str(e))
+            self.uv = self.uv_kept = None
 
     def _show_renders(self) -> None:
         import polyscope as ps
@@ -448,7 +679,44 @@ class Viewer:
             self._prompt_panel(psim)
         if psim.CollapsingHeader("File", open_flag):
             self._file_panel(psim)
+        if psim.CollapsingHeader("Layers & texture", open_flag):
+            self._layers_panel(psim)
         psim.End()
+
+    def _layers_panel(self, psim: Any) -> None:
+        ch = self.layer_choices
+        changed, idx = psim.Combo("colour by", min(self.layer_idx, len(ch) - 1), ch)
+        self.item_rects["colour by"] = (psim.GetItemRectMin(), psim.GetItemRectMax())
+        if changed:
+            self.show_layer(ch[idx])
+        name = self.layer_shown
+        if name in self.layers:
+            v = self.layers[name]
+            psim.Text(f"{name}: min {v.min():.4g}  mean {v.mean():.4g}  max {v.max():.4g}")
+        elif name not in (LAYER_SELECTION, LAYER_TEXTURE):
+            psim.TextDisabled(f"{name}: not published yet")
+        c1, self.fq_threshold_on = psim.Checkbox("FQ heat map below", self.fq_threshold_on)
+        psim.SameLine()
+        c2, self.fq_threshold = psim.SliderFloat("##fqthr", self.fq_threshold, 0.0, 1.0)
+        if c1 or (c2 and self.fq_threshold_on):
+            if not self.fq_threshold_on:
+                self.show_layer(name)
+            self._refresh_layers(correspondence=False)
+        if "face_quality" in self.layers:
+            psim.Text(f"{self.fq_below} / {len(self.F)} faces with FQ < {self.fq_threshold:.2f}")
+        c3, self.show_correspondence = psim.Checkbox("correspondence view (triangles on the original surface)",
+                                                     self.show_correspondence)
+        if c3:
+            self._refresh_correspondence()
+        if self.session is not None and self.session.corner_uvs is not None:
+            psim.Separator()
+            kept = "" if self.uv_kept is None else f"{int(self.uv_kept.sum())}/{len(self.uv_kept)} faces keep their UVs"
+            psim.Text(kept + ("  (unwrapped)" if self.unwrapped else ""))
+            if self._button(psim, "Unwrap new geometry"):
+                self.unwrap_new_geometry()
+            _, self.export_tex_text = psim.InputText("textured .obj", self.export_tex_text)
+            if self._button(psim, "Export OBJ+MTL+PNG"):
+                self.export_textured()
 
     def _file_panel(self, psim: Any) -> None:
         _, self.mesh_path_text = psim.InputText("mesh", self.mesh_path_text)

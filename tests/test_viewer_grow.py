@@ -13,7 +13,7 @@ import trimesh
 from radmesh.run import load_snapshot
 from tests.test_viewer import H, _click_button, _tick, gl  # noqa: F401 - the GL fixture
 
-FAST = ("render.resolution=40; render.views=2; device=cpu; remesh.every=10; remesh.init_iterations=2; "
+FAST = ("render.resolution=64; render.views=2; device=cpu; remesh.every=10; remesh.init_iterations=2; "
         "optim.lr=0.01; seed=4")
 
 
@@ -29,7 +29,7 @@ def sphere_case(tmp_path):
     return tmp_path
 
 
-def _frames_until(ps, v, pred, timeout=120.0, fps=15.0):
+def _frames_until(ps, v, pred, timeout=120.0, fps=40.0):
     t0 = time.perf_counter()
     n = 0
     while not pred():

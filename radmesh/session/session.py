@@ -244,17 +244,34 @@ class Session:
                 epoch = int(z["epoch"])
                 layers = {k[len("layer_"):]: np.asarray(z[k]) for k in z.files if k.startswith("layer_")}
                 oxyz = np.asarray(z["original_xyz"]) if "original_xyz" in z.files else None
-        with np.load(self.node_dir(node_id) / "base.npz", allow_pickle=False) as z:
-            base_origin = np.asarray(z["base_origin"], dtype=np.int64)
-        fo = np.asarray(fo, dtype=np.int64)
-        ok = (fo >= 0) & (fo < len(base_origin))
-        uv = np.where(ok, base_origin[np.clip(fo, 0, len(base_origin) - 1)], -1)
-        uv[np.asarray(sel, bool)[F].any(axis=1)] = -1
+        uv = self._uv_origin(node_id, np.asarray(F), fo, sel)
         V = norm.inverse(Vn) if norm is not None else np.asarray(Vn, dtype=np.float64)
         if oxyz is not None:
             oxyz = np.asarray(norm.inverse(oxyz) if norm is not None else oxyz, dtype=np.float64)
         return NodeGeometry(np.asarray(V), np.asarray(Vn, dtype=np.float64), np.asarray(F, dtype=np.int64),
                             np.asarray(sel, bool), uv, norm, epoch, layers, oxyz)
+
+    def _uv_origin(self, node_id: str, F: np.ndarray, face_origin: np.ndarray, selection: np.ndarray) -> np.ndarray:
+        """Input face whose UVs each face keeps (-1: made by remeshing or touching the selection)."""
+        with np.load(self.node_dir(node_id) / "base.npz", allow_pickle=False) as z:
+            base_origin = np.asarray(z["base_origin"], dtype=np.int64)
+        fo = np.asarray(face_origin).astype(np.int64)
+        ok = (fo >= 0) & (fo < len(base_origin))
+        uv = np.where(ok, base_origin[np.clip(fo, 0, len(base_origin) - 1)], -1)
+        uv[np.asarray(selection, bool)[np.asarray(F, np.int64)].any(axis=1)] = -1
+        return uv
+
+    def live_uvs(self, node_id: str, faces: np.ndarray, face_origin: np.ndarray,
+                 selection: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Like :meth:`kept_uvs` for a running edit's current mesh: ``faces (F,3)``, its run's
+        ``face_origin (F,)`` and ``selection (V,)``. Returns ``(corner_uvs (F,3,2), kept (F,))``."""
+        if self.corner_uvs is None:
+            raise MeshError("this session's mesh has no UVs (load an OBJ with vt coordinates)")
+        uo = self._uv_origin(node_id, faces, face_origin, selection)
+        kept = uo >= 0
+        uv = np.zeros((len(uo), 3, 2))
+        uv[kept] = self.corner_uvs[uo[kept]]
+        return uv, kept
 
     def new_edit(self, parent: str, snapshot: int = -1, *, selection: np.ndarray | None,
                  prompt: str = "", negative_prompt: str = "", preset: str = "local",
@@ -337,11 +354,13 @@ class Session:
         return cfg.with_overrides(list(n.overrides)) if n.overrides else cfg
 
     def start(self, node_id: str, *, guidance_factory: Callable[[Any], Any] | None = None,
-              torch_threads: int | None = None, queue_size: int = 4) -> RunWorker:
+              torch_threads: int | None = None, queue_size: int = 4,
+              costly_layers_every: int = 5, publish_layers: bool = True) -> RunWorker:
         """Start (in a worker thread) the run of a ``"new"`` edit. Returns the started worker.
 
         ``guidance_factory(config) -> Guidance`` overrides how the guidance is built (default:
-        ``radmesh.guidance.make_guidance`` from the node's fields)."""
+        ``radmesh.guidance.make_guidance`` from the node's fields). ``publish_layers`` and
+        ``costly_layers_every`` go to the :class:`RunWorker` (attribute layers with the updates)."""
         node = self._node(node_id)
         if node.is_root:
             raise RunError("the original cannot be run; make an edit with new_edit first")
@@ -363,10 +382,11 @@ class Session:
             return Run(mesh, None if sel.all() else sel, config, guidance, out_dir=run_dir,
                        normalization=norm)
 
-        return self._launch(node, make_run, torch_threads, queue_size, config.epochs)
+        return self._launch(node, make_run, torch_threads, queue_size, config.epochs,
+                            costly_layers_every=costly_layers_every, publish_layers=publish_layers)
 
     def resume(self, node_id: str, *, guidance: Any = None, torch_threads: int | None = None,
-               queue_size: int = 4) -> RunWorker:
+               queue_size: int = 4, costly_layers_every: int = 5, publish_layers: bool = True) -> RunWorker:
         """Continue a stopped or interrupted edit from its checkpoint (or last snapshot)."""
         node = self._node(node_id)
         if node.status not in ("stopped", "interrupted", "paused"):
@@ -377,10 +397,11 @@ class Session:
 
             return Run.resume(self.run_dir(node_id), guidance=guidance)
 
-        return self._launch(node, make_run, torch_threads, queue_size, node.total_epochs)
+        return self._launch(node, make_run, torch_threads, queue_size, node.total_epochs,
+                            costly_layers_every=costly_layers_every, publish_layers=publish_layers)
 
     def _launch(self, node: EditNode, make_run: Callable[[], Any], torch_threads: int | None,
-                queue_size: int, total: int) -> RunWorker:
+                queue_size: int, total: int, **worker_options: Any) -> RunWorker:
         with self._lock:
             node.status = "running"
             node.error = None
@@ -390,7 +411,7 @@ class Session:
         w = RunWorker(make_run, queue_size=queue_size, torch_threads=torch_threads,
                       on_started=lambda run: self._autosave(node.id, run, None),
                       on_snapshot=lambda run, s: self._autosave(node.id, run, s),
-                      on_finished=lambda run, kind: self._finished(node.id, run, kind))
+                      on_finished=lambda run, kind: self._finished(node.id, run, kind), **worker_options)
         return w.start()
 
     # worker-thread hooks -----------------------------------------------------------------------

@@ -35,6 +35,13 @@ class Update:
     Shapes: ``vertices (V,3) float64`` (the run's normalized frame), ``faces (F,3) int64`` or None
     when the connectivity did not change since the previous update, ``selection (V,) bool`` or
     None likewise, ``renders (n,H,W,3) uint8`` or None.
+
+    ``layers``: attribute layers of this epoch (``radmesh.run.layers``: ``(V,)`` or ``(F,)``
+    float64 arrays over the mesh of this update), the cheap ones every epoch and the ``COSTLY``
+    ones every ``RunWorker.costly_layers_every`` epochs and at every connectivity change (so after
+    a remesh every published layer matches the new mesh); ``original_xyz (V,3)`` (normalized
+    frame) with every connectivity change, else None; ``layer_seconds``: what computing these
+    layers cost the worker thread.
     """
 
     kind: str
@@ -49,6 +56,9 @@ class Update:
     elapsed: float = 0.0
     message: str = ""
     summary: dict | None = None
+    layers: dict | None = None
+    original_xyz: np.ndarray | None = None
+    layer_seconds: float = 0.0
 
 
 @dataclass
@@ -64,6 +74,9 @@ class RunWorker:
         on_started / on_snapshot / on_finished: hooks called **in the worker thread** (used by the
             session for autosave) with ``(run)``, ``(run, snapshot)`` and ``(run, kind)``.
         finish_on_done: call ``run.finish()`` when the last epoch is done.
+        publish_layers: publish attribute layers with the updates (``Update.layers``).
+        costly_layers_every: publish the ``COSTLY`` layers (an SVD per vertex) every this many
+            epochs (and at every remesh); the cheap ones go out every epoch.
     """
 
     make_run: Callable[[], Any]
@@ -73,6 +86,8 @@ class RunWorker:
     on_snapshot: Callable[[Any, Snapshot], None] | None = None
     on_finished: Callable[[Any, str], None] | None = None
     finish_on_done: bool = True
+    publish_layers: bool = True
+    costly_layers_every: int = 5
     updates: queue.Queue = field(init=False)
     run: Any = field(init=False, default=None)
     error: str | None = field(init=False, default=None)
@@ -81,6 +96,10 @@ class RunWorker:
     def __post_init__(self) -> None:
         if self.queue_size < 1:
             raise ValueError("queue_size must be >= 1")
+        if self.costly_layers_every < 1:
+            raise ValueError("costly_layers_every must be >= 1")
+        self.layer_seconds = 0.0     # total spent computing published layers (worker thread)
+        self.step_seconds = 0.0      # total spent in run.step()
         self.updates = queue.Queue(maxsize=self.queue_size)
         self._go = threading.Event()
         self._go.set()
@@ -181,6 +200,23 @@ class RunWorker:
                     except queue.Empty:
                         pass
 
+    def _layers(self, run: Any, full: bool) -> tuple[dict | None, float]:
+        if not self.publish_layers or not hasattr(run, "layers"):
+            return None, 0.0
+        from radmesh.run.layers import ALL_LAYERS, COSTLY
+
+        t = time.perf_counter()
+        names = ALL_LAYERS if full else tuple(n for n in ALL_LAYERS if n not in COSTLY)
+        out = run.layers(names)
+        dt = time.perf_counter() - t
+        self.layer_seconds += dt
+        return out, dt
+
+    @staticmethod
+    def _oxyz(run: Any) -> np.ndarray | None:
+        o = getattr(run, "original_xyz", None)
+        return None if o is None else np.array(o, dtype=np.float64)
+
     def _main(self) -> None:
         try:
             if self.torch_threads is not None:
@@ -192,10 +228,11 @@ class RunWorker:
                 self.on_started(run)
             snaps = list(run.snapshots)
             self.state = "paused" if self.paused else "running"
+            layers, lt = self._layers(run, True)
             self._put(Update("started", run.epoch, run.total_epochs, None,
                              np.array(run.vertices, dtype=np.float64), np.array(run.faces),
                              np.array(run.selection), None, snaps[-1] if snaps else None,
-                             self.elapsed))
+                             self.elapsed, layers=layers, original_xyz=self._oxyz(run), layer_seconds=lt))
             n_snap = len(snaps)
             n_faces = int(np.asarray(run.faces).shape[0])
             while not run.done:
@@ -206,7 +243,9 @@ class RunWorker:
                 self.waiting = False
                 if self._stop.is_set():
                     break
+                ts = time.perf_counter()
                 info = run.step()
+                self.step_seconds += time.perf_counter() - ts
                 self.epochs_stepped += 1
                 snaps = run.snapshots
                 new_snap = snaps[-1] if len(snaps) > n_snap else None
@@ -217,12 +256,14 @@ class RunWorker:
                 if new_snap is not None and self.on_snapshot is not None:
                     self.on_snapshot(run, new_snap)
                 renders = run.latest_renders
+                layers, lt = self._layers(run, changed or run.epoch % self.costly_layers_every == 0)
                 self._put(Update("epoch", run.epoch, run.total_epochs, info,
                                  np.array(run.vertices, dtype=np.float64),
                                  np.array(F) if changed else None,
                                  np.array(run.selection) if changed else None,
                                  None if renders is None else np.array(renders), new_snap,
-                                 self.elapsed))
+                                 self.elapsed, layers=layers,
+                                 original_xyz=self._oxyz(run) if changed else None, layer_seconds=lt))
             if run.done and not self._stop.is_set():
                 summary = run.finish() if self.finish_on_done else None
                 self.state = "done"

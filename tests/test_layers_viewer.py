@@ -1,0 +1,204 @@
+"""Attribute layers in the viewer (real polyscope, real Run with target guidance): after every
+remesh each layer has the mesh's length and FQ equals face_quality; scrubbing shows exactly the
+layers a snapshot was saved with; the FQ threshold heat map and the correspondence view; a
+textured OBJ shown textured, "Unwrap new geometry" and the OBJ+MTL+PNG export."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from radmesh.mesh import face_quality, load_mesh
+from radmesh.run import load_snapshot
+from radmesh.run.layers import ALL_LAYERS, COSTLY, FACE_LAYERS
+from tests.test_texture import make_textured_sphere
+from tests.test_viewer import _tick, gl  # noqa: F401 - the GL fixture
+
+FAST = ("render.resolution=40; render.views=2; device=cpu; remesh.every=3; remesh.init_iterations=2; "
+        "optim.lr=0.01; seed=5")
+SCALE, OFFSET = 3.0, np.array([1.0, -2.0, 0.5])
+
+
+@pytest.fixture(scope="module")
+def case(tmp_path_factory):
+    d = tmp_path_factory.mktemp("layers")
+    obj = make_textured_sphere(d)
+    m = load_mesh(obj)
+    # user units differ from the run's normalized frame
+    from radmesh.mesh import save_mesh
+    save_mesh(d / "big.obj", m.vertices * SCALE + OFFSET, m.faces, corner_uvs=m.corner_uvs,
+              texture_path=m.texture_path)
+    (d / "big.mtl").write_text("newmtl material0\nKd 1 1 1\nmap_Kd sphere.png\n")
+    V = m.vertices
+    dist = np.linalg.norm(V - [0, 1, 0], axis=1)
+    T = V * (1 + 0.4 * np.exp(-(dist / 0.45) ** 2))[:, None]
+    trimesh.Trimesh(T * SCALE + OFFSET, m.faces, process=False).export(d / "target.obj")
+    return d, V[:, 1] > 0.55
+
+
+def _mesh_pixels(ps, v):
+    """Scene-only screenshot (no UI) and the mask of pixels that are not background."""
+    img = ps.screenshot_to_buffer(transparent_bg=True, include_UI=False)
+    return img[..., :3].astype(int), img[..., 3] > 0
+
+
+@pytest.fixture(scope="module")
+def grown(gl, case, tmp_path_factory):
+    """One real live run from the viewer, with every frame's layer/mesh consistency recorded."""
+    from app.viewer import Viewer, ViewerOptions
+
+    ps = gl
+    d, sel = case
+    ps.remove_everything()
+    ps.set_window_size(900, 700)
+    v = Viewer(d / "big.obj", tmp_path_factory.mktemp("s") / "session",
+               ViewerOptions(torch_threads=1, costly_layers_every=4))
+    v.attach()
+    _tick(ps, 2)
+    v.set_selection(sel)
+    v.guidance_idx = v.guidance_kinds.index("target")
+    v.target_text = str(d / "target.obj")
+    v.epochs = 9
+    v.adv["extra"] = FAST
+    v.show_layer("face_quality")
+    assert v.start_grow(), v.errors
+    record = []          # (epoch, n faces, layer lengths ok, fq max error, costly present)
+    t0 = time.perf_counter()
+    while v.worker.alive or not v.worker.updates.empty():
+        ps.frame_tick()
+        if v.layers:
+            nv, nf = len(v.V), len(v.F)
+            ok = all(len(a) == (nf if k in FACE_LAYERS else nv) for k, a in v.layers.items())
+            fq_err = (np.abs(v.layers["face_quality"] - face_quality(v.V, v.F)).max()
+                      if "face_quality" in v.layers else np.inf)
+            record.append((v.epoch, nf, ok, fq_err, all(c in v.layers for c in COSTLY), set(v.layers)))
+        time.sleep(0.02)
+        assert time.perf_counter() - t0 < 300, v.errors
+    v.drain()
+    assert v.worker.error is None and not v.errors, (v.worker.error, v.errors)
+    yield v, record
+    v.close()
+    ps.clear_user_callback()
+    ps.remove_everything()
+
+
+@pytest.mark.gui
+def test_layers_match_the_mesh_through_every_remesh(grown):
+    v, record = grown
+    assert len(record) >= 5
+    assert all(r[2] for r in record), "a layer did not match the shown mesh's size"
+    assert max(r[3] for r in record) < 1e-9                  # FQ layer == face_quality of the shown mesh
+    face_counts = [r[1] for r in record]
+    assert len(set(face_counts)) >= 2, "no remesh changed the face count"
+    assert set(ALL_LAYERS) <= record[-1][5]
+    # right after each connectivity change the costly layers were already re-published
+    for a, b in zip(record, record[1:]):
+        if b[1] != a[1]:
+            assert b[4]
+    assert v.worker.layer_seconds > 0 and v.worker.layer_seconds < v.worker.step_seconds
+
+
+@pytest.mark.gui
+def test_scrubbed_snapshot_shows_its_saved_layers(grown):
+    v, _ = grown
+    node = v.worker_node
+    run = v.worker.run
+    snaps = run.snapshots
+    assert len(snaps) >= 3
+    tl = v.session.timeline(node)
+    for i, s in enumerate(snaps):
+        v.show_node(node, i)
+        disk = load_snapshot(tl[i].path).layers
+        assert set(v.layers) == set(disk) == set(ALL_LAYERS)
+        for k in ALL_LAYERS:
+            assert np.array_equal(v.layers[k], disk[k]), k
+            assert np.array_equal(v.layers[k], s.layers[k]), k
+        assert len(v.layers["face_quality"]) == len(v.F) == s.n_faces
+        assert np.array_equal(v.layers["face_origin"], s.face_origin.astype(float))
+        # the correspondence view of that snapshot: its original-surface points, in user units
+        assert np.allclose(v.original_xyz, run.normalization.inverse(s.original_xyz), atol=1e-12)
+    # the last entry (the result) carries the final layers too
+    v.show_node(node, -1)
+    assert np.allclose(v.layers["face_quality"], face_quality(v.V, v.F), atol=1e-9)
+    assert len(v.layers["scale"]) == len(v.V)
+
+
+@pytest.mark.gui
+def test_fq_heat_map_and_correspondence_view(gl, grown):
+    ps = gl
+    v, _ = grown
+    from app.viewer import CORR, MESH
+
+    v.show_node(v.worker_node, -1)
+    fq = v.layers["face_quality"]
+    v.fq_threshold = float(np.quantile(fq, 0.3))
+    assert v.fq_below == int((fq < v.fq_threshold).sum()) > 0
+    v.fq_threshold, v.fq_threshold_on = 1.01, True          # every face below: all red
+    v._refresh_layers(correspondence=False)
+    _tick(ps, 2)
+    rgb, fg = _mesh_pixels(ps, v)
+    px = rgb[fg]
+    assert fg.sum() > 2000
+    red = (px[:, 0] > px[:, 1] + 40) & (px[:, 0] > px[:, 2] + 40)
+    assert red.mean() > 0.8
+    v.fq_threshold_on = False
+    v.show_layer("preserved")
+    v.show_correspondence = True
+    v._refresh_correspondence()
+    assert ps.has_surface_mesh(CORR) and ps.has_surface_mesh(MESH)
+    Vc = v.correspondence_vertices()
+    assert Vc.shape == v.V.shape
+    shift = Vc - v.original_xyz
+    assert np.allclose(shift, shift[0]) and shift[0, 0] > np.ptp(v.V[:, 0])
+    # the correspondence mesh sits on the original (undeformed) surface: radius SCALE around OFFSET
+    r = np.linalg.norm(v.original_xyz - OFFSET, axis=1)
+    assert np.abs(r - SCALE).max() < 0.03 * SCALE
+    assert np.abs(np.linalg.norm(v.V - OFFSET, axis=1) - SCALE).max() > 0.05 * SCALE   # the edit grew
+    v.show_correspondence = False
+    v._refresh_correspondence()
+    assert not ps.has_surface_mesh(CORR)
+
+
+@pytest.mark.gui
+def test_textured_display_unwrap_and_export(gl, grown, case, tmp_path):
+    ps = gl
+    v, _ = grown
+    d, _ = case
+    from radmesh.texture import load_texture
+
+    # the original, textured: mesh pixels carry the checker's colours (not grey shading)
+    v.show_node("original", 0)
+    assert v.uv is not None and v.texture is not None
+    v.show_layer("texture")
+    _tick(ps, 2)
+    rgb, fg = _mesh_pixels(ps, v)
+    px = rgb[fg]
+    spread = px.max(0) - px.min(0)
+    assert fg.sum() > 2000 and spread.min() > 60
+    v.show_layer("selection colours")
+    _tick(ps, 2)
+    rgb2, fg2 = _mesh_pixels(ps, v)
+    # selection colours are grey/orange: far less red-vs-blue contrast than the checker texture
+    assert np.abs(rgb2[fg2][:, 0] - rgb2[fg2][:, 2]).mean() < 0.5 * np.abs(px[:, 0] - px[:, 2]).mean()
+    # the edit's result: kept UVs, then Unwrap new geometry gives every face UVs in [0,1]
+    node = v.worker_node
+    v.show_node(node, -1)
+    kept = v.uv_kept.copy()
+    orig_uv = v.session.corner_uvs
+    g = v.session.geometry(node, -1)
+    assert np.array_equal(v.uv[kept], orig_uv[g.uv_origin[kept]])
+    assert v.unwrap_new_geometry(), v.errors
+    assert v.unwrapped and v.layer_shown == "texture"
+    assert np.array_equal(v.uv[kept], orig_uv[g.uv_origin[kept]])
+    assert v.uv.min() >= 0 and v.uv.max() <= 1
+    assert np.any(v.texture != load_texture(d / "sphere.png"))
+    v.export_tex_text = str(tmp_path / "out.obj")
+    obj = v.export_textured()
+    assert obj is not None and (tmp_path / "out.mtl").exists() and (tmp_path / "out.png").exists()
+    back = load_mesh(obj)
+    assert np.array_equal(back.corner_uvs, v.uv)
+    assert np.allclose(back.vertices[back.faces], v.V[v.F], atol=1e-12)
+
