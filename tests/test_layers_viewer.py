@@ -40,7 +40,9 @@ def case(tmp_path_factory):
 
 
 def _mesh_pixels(ps, v):
-    """Scene-only screenshot (no UI) and the mask of pixels that are not background."""
+    """Scene-only screenshot (no UI) from the home view, and the mask of non-background pixels."""
+    ps.reset_camera_to_home_view()
+    _tick(ps, 2)
     img = ps.screenshot_to_buffer(transparent_bg=True, include_UI=False)
     return img[..., :3].astype(int), img[..., 3] > 0
 

@@ -184,9 +184,11 @@ def test_pause_resume_stop_and_interrupted_reload(problem, tmp_path):
     # Continue resumes from the checkpoint's epoch
     r = Session.open(s.directory)
     w2 = r.resume(e.id)
-    _wait(lambda: w2.run is not None or not w2.alive, 60)
+    got2 = []
+    _wait(lambda: (got2.extend(w2.poll()) or True) and (any(u.kind == "started" for u in got2) or not w2.alive), 60)
     assert w2.run is not None, w2.error
-    assert w2.run.epoch == stopped_at
+    started = next(u for u in got2 if u.kind == "started")
+    assert started.epoch == stopped_at          # the resumed run begins where Stop left it
     w2.stop()
 
 

@@ -13,7 +13,7 @@ import trimesh
 from radmesh.run import load_snapshot
 from tests.test_viewer import H, _click_button, _tick, gl  # noqa: F401 - the GL fixture
 
-FAST = ("render.resolution=64; render.views=2; device=cpu; remesh.every=10; remesh.init_iterations=2; "
+FAST = ("render.resolution=96; render.views=4; device=cpu; remesh.every=10; remesh.init_iterations=2; "
         "optim.lr=0.01; seed=4")
 
 
