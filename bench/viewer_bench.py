@@ -1,11 +1,15 @@
 """Viewer benchmark: GUI frame time and optimizer throughput while a target-guidance run grows
 live on Spot (~23k faces), against the same run stepped headless, in one process.
 
-    python bench/viewer_bench.py [--epochs 8] [--backend xvfb|egl] [--fps 20]
+    python bench/viewer_bench.py [--epochs 8] [--backend xvfb|egl] [--fps 20] [--window 1280x800]
+                                 [--mesh-refresh-ms 0] [--layer face_quality] [--costly-every 5]
 
 With ``--backend xvfb`` (default) it starts its own Xvfb and uses GLFW (real swaps, llvmpipe);
 ``egl`` renders off-screen (frame times there are not representative). Prints a table.
 Goal (issue 7): median frame <= 50 ms and GUI-run epochs/s >= 80% of headless.
+Goal (issue 9): publishing the attribute layers costs < 5% of an epoch (measured headless on the
+same run: cheap layers every epoch, the COSTLY ones every ``--costly-every`` epochs; and in the
+viewer run: the worker thread's layer time and the GUI thread's layer refresh time).
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+import radmesh  # noqa: E402,F401 - before torch: sets OMP_WAIT_POLICY=PASSIVE (numba/torch OpenMP)
 
 OVERRIDES = ["render.resolution=64", "render.views=4", "device=cpu", "remesh.every=4", "seed=0"]
 
@@ -41,13 +47,18 @@ def _xvfb() -> tuple[subprocess.Popen, int]:
     return p, r
 
 
-def headless(epochs: int, threads: int) -> float:
+def headless(epochs: int, threads: int, costly_every: int) -> tuple[float, float, float, int]:
+    """Epochs/s of the run alone, then the layer-publishing cost per epoch (seconds, the worker's
+    schedule) and the mean epoch time, measured on the same run after it. Returns
+    ``(epochs_per_s, layer_s_per_epoch, epoch_s, faces)``."""
     import torch
 
     from radmesh.config import RunConfig
     from radmesh.guidance import make_guidance
     from radmesh.mesh import load_mesh
     from radmesh.run import Run
+    from radmesh.run.layers import ALL_LAYERS
+    from radmesh.session.worker import EVERY_EPOCH, PERIODIC
 
     torch.set_num_threads(threads)
     cfg = RunConfig.preset("local").with_overrides(
@@ -57,19 +68,32 @@ def headless(epochs: int, threads: int) -> float:
     t0 = time.perf_counter()
     while not run.done:
         run.step()
-    return epochs / (time.perf_counter() - t0)
+    eps = epochs / (time.perf_counter() - t0)
+    run.layers()                                  # warm up (numba / first SVD)
+    reps = 5 * costly_every
+    t = time.perf_counter()
+    for k in range(1, reps + 1):              # the worker's schedule between remeshes
+        run.layers(EVERY_EPOCH + PERIODIC if k % costly_every == 0 else EVERY_EPOCH)
+    layer_s = (time.perf_counter() - t) / reps
+    t = time.perf_counter()
+    for _ in range(5):
+        run.layers(ALL_LAYERS)                    # + everything once per remesh
+    layer_s += (time.perf_counter() - t) / 5 / run.config.remesh.every
+    return eps, layer_s, 1.0 / eps, len(run.faces)
 
 
-def gui(epochs: int, backend: str, fps: float, threads: int) -> tuple[float, float, float, int]:
+def gui(epochs: int, backend: str, fps: float, threads: int, window: tuple[int, int], refresh_ms: float,
+        layer: str, costly_every: int) -> dict:
     import polyscope as ps
 
     from app.main import init_polyscope
     from app.viewer import Viewer, ViewerOptions
 
     init_polyscope("glfw" if backend == "xvfb" else "egl")
-    ps.set_window_size(1280, 800)
+    ps.set_window_size(*window)
     v = Viewer(REPO / "assets/spot.obj", Path(tempfile.mkdtemp()) / "s",
-               ViewerOptions(fps=fps, fps_running=fps, torch_threads=threads))
+               ViewerOptions(fps=fps, fps_running=fps, torch_threads=threads, mesh_refresh_s=refresh_ms / 1e3,
+                             costly_layers_every=costly_every))
     v.attach()
     v.set_selection(np.load(REPO / "assets/spot_back_selection.npy"))
     v.guidance_idx = v.guidance_kinds.index("target")
@@ -77,6 +101,8 @@ def gui(epochs: int, backend: str, fps: float, threads: int) -> tuple[float, flo
     v.epochs = epochs
     v.adv["extra"] = "; ".join(OVERRIDES)
     assert v.start_grow(), v.errors
+    if layer != "none":
+        v.show_layer(layer)
     times, t_first, t_last, ep_first = [], None, None, 0
     while v.worker.alive or not v.worker.updates.empty():
         t0 = time.perf_counter()
@@ -89,10 +115,15 @@ def gui(epochs: int, backend: str, fps: float, threads: int) -> tuple[float, flo
             t_last = time.perf_counter()
         time.sleep(max(0.002, 1.0 / fps - dt))
     eps = (v.epoch - ep_first) / max(t_last - t_first, 1e-9)
-    n_faces = len(v.F)
+    w = v.worker
+    out = {"median": float(np.median(times) * 1e3), "p95": float(np.percentile(times, 95) * 1e3), "eps": eps,
+           "faces": len(v.F), "worker_layer_ms": 1e3 * w.layer_seconds / max(w.epochs_stepped, 1),
+           "worker_step_ms": 1e3 * w.step_seconds / max(w.epochs_stepped, 1),
+           "gui_layer_ms": 1e3 * v.layer_refresh_seconds / max(v.n_layer_refreshes, 1),
+           "gui_layer_refreshes": v.n_layer_refreshes, "frames": len(times)}
     v.close()
     ps.shutdown()
-    return float(np.median(times) * 1e3), float(np.percentile(times, 95) * 1e3), eps, n_faces
+    return out
 
 
 def main() -> None:
@@ -101,23 +132,36 @@ def main() -> None:
     ap.add_argument("--backend", choices=["xvfb", "egl"], default="xvfb")
     ap.add_argument("--fps", type=float, default=20.0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--window", default="1024x640", help="GUI window WxH")
+    ap.add_argument("--mesh-refresh-ms", type=float, default=0.0,
+                    help="upload streamed positions at most every this many ms (0: every epoch)")
+    ap.add_argument("--layer", default="face_quality", help="layer shown while growing ('none': selection colours)")
+    ap.add_argument("--costly-every", type=int, default=5, help="publish the COSTLY layers every k epochs")
     a = ap.parse_args()
+    win = tuple(int(x) for x in a.window.lower().split("x"))
     xv = _xvfb() if a.backend == "xvfb" else None
     try:
-        h = headless(a.epochs, a.threads)
-        med, p95, g, nf = gui(a.epochs, a.backend, a.fps, a.threads)
+        h, layer_s, epoch_s, nf_h = headless(a.epochs, a.threads, a.costly_every)
+        r = gui(a.epochs, a.backend, a.fps, a.threads, win, a.mesh_refresh_ms, a.layer, a.costly_every)
     finally:
         if xv is not None:
             xv[0].kill()
-    print(f"\nviewer bench: Spot ({nf} faces at the end), target guidance, {a.epochs} epochs, "
-          f"backend {a.backend}, GUI cap {a.fps:g} fps, torch threads {a.threads}")
-    print(f"{'':28s}{'headless':>12s}{'viewer':>12s}")
-    print(f"{'epochs / s':28s}{h:12.3f}{g:12.3f}")
-    print(f"{'GUI frame median (ms)':28s}{'-':>12s}{med:12.1f}")
-    print(f"{'GUI frame p95 (ms)':28s}{'-':>12s}{p95:12.1f}")
-    print(f"{'throughput vs headless':28s}{'':>12s}{100 * g / h:11.0f}%")
+    g, med, p95 = r["eps"], r["median"], r["p95"]
+    print(f"\nviewer bench: Spot ({r['faces']} faces at the end), target guidance, {a.epochs} epochs, "
+          f"backend {a.backend}, window {win[0]}x{win[1]}, GUI cap {a.fps:g} fps, mesh refresh "
+          f"{a.mesh_refresh_ms:g} ms, layer shown {a.layer}, torch threads {a.threads}")
+    print(f"{'':34s}{'headless':>12s}{'viewer':>12s}")
+    print(f"{'epochs / s':34s}{h:12.3f}{g:12.3f}")
+    print(f"{'GUI frame median (ms)':34s}{'-':>12s}{med:12.1f}")
+    print(f"{'GUI frame p95 (ms)':34s}{'-':>12s}{p95:12.1f}")
+    print(f"{'throughput vs headless':34s}{'':>12s}{100 * g / h:11.0f}%")
+    print(f"{'epoch time (ms)':34s}{1e3 * epoch_s:12.1f}{r['worker_step_ms']:12.1f}")
+    print(f"{'layer publishing / epoch (ms)':34s}{1e3 * layer_s:12.2f}{r['worker_layer_ms']:12.2f}")
+    print(f"{'  as % of an epoch':34s}{100 * layer_s / epoch_s:11.1f}%{100 * r['worker_layer_ms'] / r['worker_step_ms']:11.1f}%")
+    print(f"{'GUI layer refresh (ms, main thr.)':34s}{'-':>12s}{r['gui_layer_ms']:12.2f}")
     print(f"goal: median <= 50 ms [{'ok' if med <= 50 else 'MISSED'}], throughput >= 80% "
-          f"[{'ok' if g >= 0.8 * h else 'MISSED'}]")
+          f"[{'ok' if g >= 0.8 * h else 'MISSED'}], layers < 5% of an epoch "
+          f"[{'ok' if layer_s < 0.05 * epoch_s else 'MISSED'}]")
 
 
 if __name__ == "__main__":

@@ -67,21 +67,33 @@ def grown(gl, case, tmp_path_factory):
     v.adv["extra"] = FAST
     v.show_layer("face_quality")
     assert v.start_grow(), v.errors
-    record = []          # (epoch, n faces, layer lengths ok, fq max error, costly present)
+    record = []          # per frame: (epoch, n faces, layer lengths ok, costly present, layer names)
+    updates = []         # every update the viewer consumed
+    shown_ok = []        # after each frame: the viewer shows the newest published FQ
+    poll = v.worker.poll
+
+    def spy(max_items=None):
+        ups = poll(max_items)
+        updates.extend(ups)
+        return ups
+
+    v.worker.poll = spy
     t0 = time.perf_counter()
     while v.worker.alive or not v.worker.updates.empty():
+        n = len(updates)
         ps.frame_tick()
+        fq_pub = [u.layers["face_quality"] for u in updates[n:] if u.layers and "face_quality" in u.layers]
+        if fq_pub:
+            shown_ok.append(np.array_equal(v.layers.get("face_quality"), fq_pub[-1]))
         if v.layers:
             nv, nf = len(v.V), len(v.F)
             ok = all(len(a) == (nf if k in FACE_LAYERS else nv) for k, a in v.layers.items())
-            fq_err = (np.abs(v.layers["face_quality"] - face_quality(v.V, v.F)).max()
-                      if "face_quality" in v.layers else np.inf)
-            record.append((v.epoch, nf, ok, fq_err, all(c in v.layers for c in COSTLY), set(v.layers)))
+            record.append((v.epoch, nf, ok, all(c in v.layers for c in COSTLY), set(v.layers)))
         time.sleep(0.02)
         assert time.perf_counter() - t0 < 300, v.errors
     v.drain()
     assert v.worker.error is None and not v.errors, (v.worker.error, v.errors)
-    yield v, record
+    yield v, record, updates, shown_ok
     v.close()
     ps.clear_user_callback()
     ps.remove_everything()
@@ -89,23 +101,48 @@ def grown(gl, case, tmp_path_factory):
 
 @pytest.mark.gui
 def test_layers_match_the_mesh_through_every_remesh(grown):
-    v, record = grown
+    v, record, updates, shown_ok = grown
     assert len(record) >= 5
     assert all(r[2] for r in record), "a layer did not match the shown mesh's size"
-    assert max(r[3] for r in record) < 1e-9                  # FQ layer == face_quality of the shown mesh
     face_counts = [r[1] for r in record]
     assert len(set(face_counts)) >= 2, "no remesh changed the face count"
-    assert set(ALL_LAYERS) <= record[-1][5]
-    # right after each connectivity change the costly layers were already re-published
-    for a, b in zip(record, record[1:]):
-        if b[1] != a[1]:
-            assert b[4]
+    assert set(ALL_LAYERS) <= record[-1][4]
+    # every update with new connectivity (start + each remesh) carries all layers, sized for the
+    # new mesh, and its FQ layer is face_quality of exactly that mesh
+    changed = [u for u in updates if u.faces is not None]
+    assert len(changed) >= 3
+    for u in changed:
+        assert set(u.layers) == set(ALL_LAYERS)
+        for k, a in u.layers.items():
+            assert len(a) == (len(u.faces) if k in FACE_LAYERS else len(u.vertices)), k
+        assert np.array_equal(u.layers["face_quality"], face_quality(u.vertices, u.faces))
+        assert u.original_xyz is not None and u.original_xyz.shape == u.vertices.shape
+    # between remeshes: the every-epoch layers each epoch, FQ/scale/rotation every 4th epoch
+    from radmesh.session.worker import EVERY_EPOCH, PERIODIC
+    for u in updates:
+        if u.kind == "epoch" and u.faces is None:
+            want = set(EVERY_EPOCH) | (set(PERIODIC) if u.epoch % 4 == 0 else set())
+            assert set(u.layers) == want, (u.epoch, set(u.layers))
+            if "face_quality" in u.layers:
+                assert np.array_equal(u.layers["face_quality"], face_quality(u.vertices, _faces_at(updates, u)))
+    assert shown_ok and all(shown_ok)                    # the viewer shows the newest published FQ
     assert v.worker.layer_seconds > 0 and v.worker.layer_seconds < v.worker.step_seconds
+
+
+def _faces_at(updates, u):
+    """The connectivity in force for update ``u`` (the latest faces published before or with it)."""
+    F = None
+    for x in updates:
+        if x.faces is not None:
+            F = x.faces
+        if x is u:
+            return F
+    raise AssertionError("update not found")
 
 
 @pytest.mark.gui
 def test_scrubbed_snapshot_shows_its_saved_layers(grown):
-    v, _ = grown
+    v = grown[0]
     node = v.worker_node
     run = v.worker.run
     snaps = run.snapshots
@@ -131,7 +168,7 @@ def test_scrubbed_snapshot_shows_its_saved_layers(grown):
 @pytest.mark.gui
 def test_fq_heat_map_and_correspondence_view(gl, grown):
     ps = gl
-    v, _ = grown
+    v = grown[0]
     from app.viewer import CORR, MESH
 
     v.show_node(v.worker_node, -1)
@@ -167,7 +204,7 @@ def test_fq_heat_map_and_correspondence_view(gl, grown):
 @pytest.mark.gui
 def test_textured_display_unwrap_and_export(gl, grown, case, tmp_path):
     ps = gl
-    v, _ = grown
+    v = grown[0]
     d, _ = case
     from radmesh.texture import load_texture
 

@@ -23,6 +23,14 @@ import numpy as np
 
 from radmesh.run.types import EpochInfo, Snapshot
 
+#: Layers published every epoch (cheap: a norm per vertex).
+EVERY_EPOCH = ("displacement", "displacement_original", "optimizer_activity")
+#: Layers published every ``costly_layers_every`` epochs: the SVD ones (``radmesh.run.layers.COSTLY``)
+#: and face quality (3 ms at 23k faces, more than the three above together).
+PERIODIC = ("scale", "rotation_angle", "face_quality")
+#: Layers that only change at a remesh (published with every connectivity change).
+AT_REMESH = ("selection", "face_origin", "preserved")
+
 
 @dataclass
 class Update:
@@ -37,11 +45,12 @@ class Update:
     None likewise, ``renders (n,H,W,3) uint8`` or None.
 
     ``layers``: attribute layers of this epoch (``radmesh.run.layers``: ``(V,)`` or ``(F,)``
-    float64 arrays over the mesh of this update), the cheap ones every epoch and the ``COSTLY``
-    ones every ``RunWorker.costly_layers_every`` epochs and at every connectivity change (so after
-    a remesh every published layer matches the new mesh); ``original_xyz (V,3)`` (normalized
-    frame) with every connectivity change, else None; ``layer_seconds``: what computing these
-    layers cost the worker thread.
+    float64 arrays over the mesh of this update). At every connectivity change (and in the
+    ``"started"`` update) all of them, so after a remesh every published layer matches the new
+    mesh; between remeshes the :data:`EVERY_EPOCH` ones every epoch and the :data:`PERIODIC` ones
+    every ``RunWorker.costly_layers_every`` epochs (the :data:`AT_REMESH` ones cannot change
+    between remeshes). ``original_xyz (V,3)`` (normalized frame) with every connectivity change,
+    else None; ``layer_seconds``: what computing these layers cost the worker thread.
     """
 
     kind: str
@@ -75,8 +84,9 @@ class RunWorker:
             session for autosave) with ``(run)``, ``(run, snapshot)`` and ``(run, kind)``.
         finish_on_done: call ``run.finish()`` when the last epoch is done.
         publish_layers: publish attribute layers with the updates (``Update.layers``).
-        costly_layers_every: publish the ``COSTLY`` layers (an SVD per vertex) every this many
-            epochs (and at every remesh); the cheap ones go out every epoch.
+        costly_layers_every: publish the :data:`PERIODIC` layers (scale and rotation need an SVD
+            per vertex, face quality is the dearest of the rest) every this many epochs (and at
+            every remesh); the :data:`EVERY_EPOCH` ones go out every epoch.
     """
 
     make_run: Callable[[], Any]
@@ -200,13 +210,11 @@ class RunWorker:
                     except queue.Empty:
                         pass
 
-    def _layers(self, run: Any, full: bool) -> tuple[dict | None, float]:
+    def _layers(self, run: Any, full: bool, periodic: bool = False) -> tuple[dict | None, float]:
         if not self.publish_layers or not hasattr(run, "layers"):
             return None, 0.0
-        from radmesh.run.layers import ALL_LAYERS, COSTLY
-
         t = time.perf_counter()
-        names = ALL_LAYERS if full else tuple(n for n in ALL_LAYERS if n not in COSTLY)
+        names = (*EVERY_EPOCH, *PERIODIC, *AT_REMESH) if full else EVERY_EPOCH + (PERIODIC if periodic else ())
         out = run.layers(names)
         dt = time.perf_counter() - t
         self.layer_seconds += dt
@@ -256,7 +264,7 @@ class RunWorker:
                 if new_snap is not None and self.on_snapshot is not None:
                     self.on_snapshot(run, new_snap)
                 renders = run.latest_renders
-                layers, lt = self._layers(run, changed or run.epoch % self.costly_layers_every == 0)
+                layers, lt = self._layers(run, changed, run.epoch % self.costly_layers_every == 0)
                 self._put(Update("epoch", run.epoch, run.total_epochs, info,
                                  np.array(run.vertices, dtype=np.float64),
                                  np.array(F) if changed else None,
