@@ -30,7 +30,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="polyscope backend (egl: off-screen, for scripted screenshots)")
     p.add_argument("--frames", type=int, default=None, help="quit after N frames")
     p.add_argument("--screenshot", default=None, help="write a screenshot (UI included) before quitting")
-    p.add_argument("--fps", type=float, default=30.0, help="frame-rate cap (default 30)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame-rate cap while idle (default 30)")
+    p.add_argument("--fps-running", type=float, default=10.0,
+                   help="frame-rate cap while a run is stepping (default 10: polyscope holds the GIL while it draws)")
+    p.add_argument("--window", default="960x600", help="window size WxH (default 960x600; software GL is fill-bound)")
+    p.add_argument("--refresh-ms", type=float, default=500.0,
+                   help="while a run streams, update the shown mesh at most every this many ms (default 500)")
     return p.parse_args(argv)
 
 
@@ -64,7 +69,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from app.viewer import Viewer, ViewerOptions
 
-    viewer = Viewer(Path(a.mesh) if a.mesh else None, a.session, ViewerOptions(fps=a.fps))
+    try:
+        import polyscope as ps
+
+        w, h = (int(x) for x in a.window.lower().split("x"))
+        ps.set_window_size(w, h)
+    except ValueError:
+        print(f"radmesh-viewer: --window must look like 960x600, got {a.window!r}", file=sys.stderr)
+        return 2
+    viewer = Viewer(Path(a.mesh) if a.mesh else None, a.session,
+                    ViewerOptions(fps=a.fps, fps_running=a.fps_running, mesh_refresh_s=a.refresh_ms / 1e3))
     viewer.attach()
     try:
         viewer.loop(max_frames=a.frames)

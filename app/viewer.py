@@ -39,16 +39,19 @@ PANEL_W = 380
 class ViewerOptions:
     """Viewer settings. ``fps``: GUI frame-rate cap while idle; ``fps_running`` while a run is
     stepping (lower leaves CPU to the optimizer); ``torch_threads``: threads for the worker;
-    ``costly_layers_every``: the worker publishes the costly layers (scale, rotation angle) every
-    this many epochs (cheap ones every epoch); ``mesh_refresh_s``: while a run streams positions,
-    upload them to polyscope at most every this many seconds (connectivity changes and the
-    final state are always shown at once)."""
+    ``costly_layers_every``: the worker publishes the periodic layers (scale, rotation angle,
+    face quality) every this many epochs (cheap ones every epoch); ``mesh_refresh_s``: while a
+    run streams, update the shown mesh and layers at most every this many seconds;
+    ``render_budget``: and also no more often than keeps re-rendering (measured; polyscope holds
+    the GIL while it renders, which stalls the optimizer thread) under this fraction of the wall
+    time. The newest state is always the one shown, and the end of a run is shown at once."""
 
     fps: float = 30.0
-    fps_running: float = 20.0
+    fps_running: float = 10.0
     torch_threads: int | None = 1
     costly_layers_every: int = 5
-    mesh_refresh_s: float = 0.0
+    mesh_refresh_s: float = 0.5
+    render_budget: float = 0.15
     default_mesh: Path = field(default_factory=lambda: Path(__file__).resolve().parent.parent / "assets" / "spot.obj")
 
     def __post_init__(self) -> None:
@@ -58,6 +61,8 @@ class ViewerOptions:
             raise ValueError("costly_layers_every must be >= 1")
         if self.mesh_refresh_s < 0:
             raise ValueError("mesh_refresh_s must be >= 0")
+        if not 0 < self.render_budget <= 1:
+            raise ValueError("render_budget must be in (0, 1]")
 
 
 class Viewer:
@@ -139,8 +144,13 @@ class Viewer:
         self._all_layer_names = list(ALL_LAYERS)
         self.layer_refresh_seconds = 0.0
         self.n_layer_refreshes = 0
-        self._pending_V: np.ndarray | None = None
-        self._mesh_t = 0.0
+        self._pending: dict | None = None     # newest streamed state not yet shown
+        self._scene_t = 0.0                   # when the scene last changed from a stream
+        self._scene_changed = False           # this frame changed the scene
+        self._last_changed = False
+        self._t_cb: float | None = None
+        self._still_dt: list[float] = []      # frame intervals without scene changes
+        self.change_cost = 0.0                # measured extra seconds of a frame that re-renders
         self._load_guidance_list()
         self._open_initial(mesh_path, session_dir)
 
@@ -226,7 +236,7 @@ class Viewer:
         self.node_id, self.tl_index = node_id, index
         self.live = index == len(tl) - 1
         self.layers, self.original_xyz = {}, None
-        self._pending_V = None
+        self._pending = None
         self._set_entry_uvs(node_id, index, len(g.faces))
         self.set_mesh(g.vertices, g.faces, np.zeros(len(g.vertices), bool))
         self.shown_selection_of_run = g.selection
@@ -252,8 +262,6 @@ class Viewer:
         import polyscope as ps
 
         self.V = np.asarray(V, np.float64)
-        self._pending_V = None
-        self._mesh_t = time.perf_counter()
         ps.get_surface_mesh(MESH).update_vertex_positions(self.V)
         self.n_updates += 1
 
@@ -536,6 +544,7 @@ class Viewer:
         if w is None:
             return 0
         ups = w.poll()
+        force = False
         for u in ups:
             if u.kind == "error":
                 self.error(f"run failed: {u.message.splitlines()[0]}")
@@ -558,37 +567,58 @@ class Viewer:
                 continue
             inv = self.worker_norm.inverse if self.worker_norm is not None else (lambda x: x)
             Vu = inv(u.vertices)
-            oxyz = None if u.original_xyz is None else inv(u.original_xyz)
-            if u.faces is not None or len(Vu) != len(self.V) or u.kind == "started":
-                F = u.faces if u.faces is not None else self.F
-                self.layers, self.original_xyz, self._pending_V = {}, None, None
-                self._live_uvs(F, u)
-                self.set_mesh(Vu, F, np.zeros(len(Vu), bool))
-                self.shown_selection_of_run = u.selection
-                self.set_layers(u.layers, oxyz)
+            full = u.faces is not None or u.kind == "started" or (self._pending is None and len(Vu) != len(self.V))
+            if full:
+                self._pending = {"full": True, "V": Vu, "F": u.faces if u.faces is not None else self.F,
+                                 "sel": u.selection, "layers": dict(u.layers or {}),
+                                 "oxyz": None if u.original_xyz is None else inv(u.original_xyz)}
+                force = force or u.kind == "started"
+            elif self._pending is None:
+                self._pending = {"full": False, "V": Vu, "layers": dict(u.layers or {})}
             else:
-                if time.perf_counter() - self._mesh_t >= self.opt.mesh_refresh_s:
-                    self.update_positions(Vu)
-                else:
-                    self._pending_V = Vu
-                if u.layers:
-                    self.set_layers(u.layers)
-        if (self._pending_V is not None and (w is None or not w.alive or
-                                             time.perf_counter() - self._mesh_t >= self.opt.mesh_refresh_s)):
-            self.update_positions(self._pending_V)
+                self._pending["V"] = Vu
+                self._pending["layers"].update(u.layers or {})
+        if self._pending is not None and (force or w is None or not w.alive
+                                          or time.perf_counter() - self._scene_t >= self.refresh_interval):
+            self._apply_pending()
         if ups and self.live and self.session is not None and self.node_id == self.worker_node:
             self.tl_index = max(0, len(self.session.timeline(self.node_id)) - 1)
         return len(ups)
 
-    def _live_uvs(self, F: np.ndarray, u: Any) -> None:
+    @property
+    def refresh_interval(self) -> float:
+        """Seconds between scene updates while a run streams: at least ``mesh_refresh_s``, and
+        long enough that re-rendering the changed scene (``change_cost`` seconds per change,
+        measured; the GIL is held meanwhile) takes at most ``render_budget`` of the wall time."""
+        b = self.opt.render_budget
+        return max(self.opt.mesh_refresh_s, self.change_cost * (1.0 - b) / b)
+
+    def _apply_pending(self) -> None:
+        p, self._pending = self._pending, None
+        if p is None:
+            return
+        if p["full"]:
+            self.layers, self.original_xyz = {}, None
+            self._live_uvs(p["F"], p["layers"], p["sel"])
+            self.set_mesh(p["V"], p["F"], np.zeros(len(p["V"]), bool))
+            self.shown_selection_of_run = p["sel"]
+            self.set_layers(p["layers"], p["oxyz"])
+        else:
+            self.update_positions(p["V"])
+            if p["layers"]:
+                self.set_layers(p["layers"])
+        self._scene_t = time.perf_counter()
+        self._scene_changed = True
+
+    def _live_uvs(self, F: np.ndarray, layers: dict, selection: np.ndarray | None) -> None:
         """Kept input UVs for a live mesh (from the update's face_origin layer and selection)."""
         s = self.session
         self.unwrapped = False
-        if s is None or s.corner_uvs is None or not u.layers or "face_origin" not in u.layers or u.selection is None:
+        if s is None or s.corner_uvs is None or "face_origin" not in layers or selection is None:
             self.uv = self.uv_kept = None
             return
         try:
-            self.uv, self.uv_kept = s.live_uvs(self.worker_node, np.asarray(F), u.layers["face_origin"], u.selection)
+            self.uv, self.uv_kept = s.live_uvs(self.worker_node, np.asarray(F), layers["face_origin"], selection)
             self.texture = s.texture()
         except RadmeshError as e:
             self.error(str(e))
@@ -597,7 +627,8 @@ class Viewer:
     def _show_renders(self) -> None:
         import polyscope as ps
 
-        if not self._renders_dirty or self.renders is None or time.perf_counter() - self._renders_t < 1.0:
+        if (not self._renders_dirty or self.renders is None
+                or time.perf_counter() - self._renders_t < max(1.0, self.refresh_interval)):
             return
         imgs = np.asarray(self.renders)[-8:]
         n, H, W = imgs.shape[:3]
@@ -606,6 +637,7 @@ class Viewer:
         ps.add_color_image_quantity("latest renders", strip, enabled=True, show_fullscreen=False,
                                     show_in_imgui_window=True)
         self._renders_dirty, self._renders_t = False, time.perf_counter()
+        self._scene_changed = True
 
     # ------------------------------------------------------------------------------ the frame
     def frame(self) -> None:
@@ -613,6 +645,7 @@ class Viewer:
         import polyscope.imgui as psim
 
         t0 = time.perf_counter()
+        self._measure_change_cost(t0)
         self.frames += 1
         self.drain()
         if not self.in_screenshot:
@@ -621,6 +654,21 @@ class Viewer:
         self._panel(psim)
         self.frame_times.append(time.perf_counter() - t0)
         self.frame_times = self.frame_times[-600:]
+        self._last_changed, self._scene_changed = self._scene_changed, False
+
+    def _measure_change_cost(self, now: float) -> None:
+        """Callback-to-callback intervals: frames after a scene change minus the median of still
+        frames estimate what a re-render costs (held GIL included)."""
+        if self.in_screenshot:
+            return
+        if self._t_cb is not None:
+            dt = now - self._t_cb
+            if self._last_changed:
+                still = float(np.median(self._still_dt)) if self._still_dt else 0.0
+                self.change_cost = 0.5 * self.change_cost + 0.5 * max(0.0, dt - still)
+            else:
+                self._still_dt = (self._still_dt + [dt])[-30:]
+        self._t_cb = now
 
     def _handle_mouse(self, psim: Any) -> None:
         io = psim.GetIO()

@@ -64,7 +64,7 @@ def headless(epochs: int, threads: int, costly_every: int) -> tuple[float, float
     cfg = RunConfig.preset("local").with_overrides(
         OVERRIDES + [f"epochs={epochs}", "guidance.kind=target", f"guidance.target={REPO / 'assets/spot_hump_target.obj'}"])
     run = Run(load_mesh(REPO / "assets/spot.obj"), np.load(REPO / "assets/spot_back_selection.npy"), cfg,
-              make_guidance("target", **cfg.guidance_options()))
+              make_guidance("target", **cfg.guidance_options()), out_dir=Path(tempfile.mkdtemp()) / "run")
     t0 = time.perf_counter()
     while not run.done:
         run.step()
@@ -82,8 +82,32 @@ def headless(epochs: int, threads: int, costly_every: int) -> tuple[float, float
     return eps, layer_s, 1.0 / eps, len(run.faces)
 
 
+def worker_only(epochs: int, threads: int, costly_every: int) -> float:
+    """Epochs/s of the viewer's path without any GUI: Session (autosave) + RunWorker thread,
+    its queue drained at 20 Hz by a sleeping main thread."""
+    from radmesh.mesh import load_mesh
+    from radmesh.session import Session
+
+    s = Session(load_mesh(REPO / "assets/spot.obj"), Path(tempfile.mkdtemp()) / "s")
+    node = s.new_edit("original", 0, selection=np.load(REPO / "assets/spot_back_selection.npy"), preset="local",
+                      guidance="target", target=str(REPO / "assets/spot_hump_target.obj"), epochs=epochs,
+                      overrides=OVERRIDES)
+    w = s.start(node.id, torch_threads=threads, costly_layers_every=costly_every)
+    t_first = t_last = None
+    ep_first = ep = 0
+    while w.alive or not w.updates.empty():
+        for u in w.poll():
+            if u.kind == "epoch":
+                ep = u.epoch
+                if t_first is None:
+                    t_first, ep_first = time.perf_counter(), ep
+                t_last = time.perf_counter()
+        time.sleep(0.05)
+    return (ep - ep_first) / max(t_last - t_first, 1e-9)
+
+
 def gui(epochs: int, backend: str, fps: float, threads: int, window: tuple[int, int], refresh_ms: float,
-        layer: str, costly_every: int) -> dict:
+        layer: str, costly_every: int, render_budget: float) -> dict:
     import polyscope as ps
 
     from app.main import init_polyscope
@@ -93,7 +117,7 @@ def gui(epochs: int, backend: str, fps: float, threads: int, window: tuple[int, 
     ps.set_window_size(*window)
     v = Viewer(REPO / "assets/spot.obj", Path(tempfile.mkdtemp()) / "s",
                ViewerOptions(fps=fps, fps_running=fps, torch_threads=threads, mesh_refresh_s=refresh_ms / 1e3,
-                             costly_layers_every=costly_every))
+                             costly_layers_every=costly_every, render_budget=render_budget))
     v.attach()
     v.set_selection(np.load(REPO / "assets/spot_back_selection.npy"))
     v.guidance_idx = v.guidance_kinds.index("target")
@@ -130,11 +154,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--epochs", type=int, default=8)
     ap.add_argument("--backend", choices=["xvfb", "egl"], default="xvfb")
-    ap.add_argument("--fps", type=float, default=20.0)
+    ap.add_argument("--fps", type=float, default=10.0, help="GUI cap while running (the viewer's default)")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--window", default="1024x640", help="GUI window WxH")
-    ap.add_argument("--mesh-refresh-ms", type=float, default=0.0,
-                    help="upload streamed positions at most every this many ms (0: every epoch)")
+    ap.add_argument("--window", default="960x600", help="GUI window WxH (the viewer's default)")
+    ap.add_argument("--mesh-refresh-ms", type=float, default=500.0,
+                    help="update the shown mesh at most every this many ms (the viewer's default; 0: every epoch)")
+    ap.add_argument("--render-budget", type=float, default=0.15,
+                    help="ViewerOptions.render_budget (1: no adaptive throttling)")
     ap.add_argument("--layer", default="face_quality", help="layer shown while growing ('none': selection colours)")
     ap.add_argument("--costly-every", type=int, default=5, help="publish the COSTLY layers every k epochs")
     a = ap.parse_args()
@@ -142,16 +168,18 @@ def main() -> None:
     xv = _xvfb() if a.backend == "xvfb" else None
     try:
         h, layer_s, epoch_s, nf_h = headless(a.epochs, a.threads, a.costly_every)
-        r = gui(a.epochs, a.backend, a.fps, a.threads, win, a.mesh_refresh_ms, a.layer, a.costly_every)
+        wo = worker_only(a.epochs, a.threads, a.costly_every)
+        r = gui(a.epochs, a.backend, a.fps, a.threads, win, a.mesh_refresh_ms, a.layer, a.costly_every,
+                a.render_budget)
     finally:
         if xv is not None:
             xv[0].kill()
     g, med, p95 = r["eps"], r["median"], r["p95"]
     print(f"\nviewer bench: Spot ({r['faces']} faces at the end), target guidance, {a.epochs} epochs, "
           f"backend {a.backend}, window {win[0]}x{win[1]}, GUI cap {a.fps:g} fps, mesh refresh "
-          f"{a.mesh_refresh_ms:g} ms, layer shown {a.layer}, torch threads {a.threads}")
-    print(f"{'':34s}{'headless':>12s}{'viewer':>12s}")
-    print(f"{'epochs / s':34s}{h:12.3f}{g:12.3f}")
+          f"{a.mesh_refresh_ms:g} ms, render budget {a.render_budget:g}, layer shown {a.layer}, torch threads {a.threads}")
+    print(f"{'':34s}{'headless':>12s}{'viewer':>12s}{'no GUI':>12s}")
+    print(f"{'epochs / s':34s}{h:12.3f}{g:12.3f}{wo:12.3f}   (no GUI: session + worker thread only)")
     print(f"{'GUI frame median (ms)':34s}{'-':>12s}{med:12.1f}")
     print(f"{'GUI frame p95 (ms)':34s}{'-':>12s}{p95:12.1f}")
     print(f"{'throughput vs headless':34s}{'':>12s}{100 * g / h:11.0f}%")

@@ -57,7 +57,8 @@ def grown(gl, case, tmp_path_factory):
     ps.remove_everything()
     ps.set_window_size(900, 700)
     v = Viewer(d / "big.obj", tmp_path_factory.mktemp("s") / "session",
-               ViewerOptions(torch_threads=1, costly_layers_every=4))
+               ViewerOptions(torch_threads=1, costly_layers_every=4, mesh_refresh_s=0.0,
+                             render_budget=1.0))
     v.attach()
     _tick(ps, 2)
     v.set_selection(sel)
@@ -241,3 +242,43 @@ def test_textured_display_unwrap_and_export(gl, grown, case, tmp_path):
     assert np.array_equal(back.corner_uvs, v.uv)
     assert np.allclose(back.vertices[back.faces], v.V[v.F], atol=1e-12)
 
+
+
+@pytest.mark.gui
+def test_throttled_refresh_still_shows_the_final_state(gl, case, tmp_path):
+    """mesh_refresh_s bounds scene updates while streaming; the newest state is shown at the end."""
+    from app.viewer import Viewer, ViewerOptions
+
+    ps = gl
+    d, sel = case
+    ps.remove_everything()
+    v = Viewer(d / "big.obj", tmp_path / "session", ViewerOptions(torch_threads=1, mesh_refresh_s=3600.0))
+    v.attach()
+    try:
+        _tick(ps)
+        v.set_selection(sel)
+        v.guidance_idx = v.guidance_kinds.index("target")
+        v.target_text = str(d / "target.obj")
+        v.epochs = 6
+        v.adv["extra"] = FAST
+        assert v.start_grow(), v.errors
+        regs, ups = v.n_registrations, v.n_updates
+        t0 = time.perf_counter()
+        seen_epochs = set()
+        while v.worker.alive or not v.worker.updates.empty():
+            ps.frame_tick()
+            seen_epochs.add(v.epoch)
+            time.sleep(0.02)
+            assert time.perf_counter() - t0 < 300
+        v.drain()
+        assert len(seen_epochs) > 2                       # the counters stayed live
+        assert v.n_updates == ups                         # but no streamed position was uploaded
+        assert v.n_registrations - regs <= 2              # the start, then the final result
+        run = v.worker.run
+        assert np.allclose(v.V, run.normalization.inverse(run.vertices), atol=1e-9)
+        assert len(v.F) == len(run.faces) and np.array_equal(v.F, run.faces)
+        assert np.allclose(v.layers["face_quality"], face_quality(v.V, v.F), atol=1e-9)
+    finally:
+        v.close()
+        ps.clear_user_callback()
+        ps.remove_everything()

@@ -51,7 +51,7 @@ def test_grow_pause_resume_stop_scrub_branch(gl, sphere_case):
     d = sphere_case
     ps.remove_everything()
     ps.set_window_size(1024, 900)
-    v = Viewer(d / "sphere.obj", d / "session", ViewerOptions(torch_threads=1))
+    v = Viewer(d / "sphere.obj", d / "session", ViewerOptions(torch_threads=1, mesh_refresh_s=0.0, render_budget=1.0))
     v.attach()
     try:
         _tick(ps, 2)
