@@ -57,7 +57,6 @@ def headless(epochs: int, threads: int, costly_every: int) -> tuple[float, float
     from radmesh.guidance import make_guidance
     from radmesh.mesh import load_mesh
     from radmesh.run import Run
-    from radmesh.run.layers import ALL_LAYERS
     from radmesh.session.worker import EVERY_EPOCH, PERIODIC
 
     torch.set_num_threads(threads)
@@ -75,9 +74,11 @@ def headless(epochs: int, threads: int, costly_every: int) -> tuple[float, float
     for k in range(1, reps + 1):              # the worker's schedule between remeshes
         run.layers(EVERY_EPOCH + PERIODIC if k % costly_every == 0 else EVERY_EPOCH)
     layer_s = (time.perf_counter() - t) / reps
+    # at a remesh the worker republishes the snapshot's layers (the run computed them for the
+    # snapshot already): only the equality check of the vertices costs anything there
     t = time.perf_counter()
     for _ in range(5):
-        run.layers(ALL_LAYERS)                    # + everything once per remesh
+        np.array_equal(run.snapshots[-1].vertices, run.vertices)
     layer_s += (time.perf_counter() - t) / 5 / run.config.remesh.every
     return eps, layer_s, 1.0 / eps, len(run.faces)
 

@@ -444,7 +444,9 @@ class Session:
             extra.update({f"layer_{k}": v for k, v in run.layers().items()})
         if getattr(run, "original_xyz", None) is not None:
             extra["original_xyz"] = np.asarray(run.original_xyz, np.float64)
-        atomic_savez(self.node_dir(node_id) / "result.npz", vertices=np.asarray(run.vertices, np.float64),
+        # uncompressed: written from the worker thread at every snapshot, zlib would stall the run
+        atomic_savez(self.node_dir(node_id) / "result.npz", compressed=False,
+                     vertices=np.asarray(run.vertices, np.float64),
                      faces=np.asarray(run.faces, np.int64), selection=np.asarray(run.selection, bool),
                      face_origin=np.asarray(getattr(run, "face_origin", np.full(len(run.faces), -1)), np.int64),
                      epoch=np.int64(run.epoch), **extra)

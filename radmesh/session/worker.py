@@ -210,10 +210,18 @@ class RunWorker:
                     except queue.Empty:
                         pass
 
-    def _layers(self, run: Any, full: bool, periodic: bool = False) -> tuple[dict | None, float]:
+    def _layers(self, run: Any, full: bool, periodic: bool = False,
+                snapshot: Snapshot | None = None) -> tuple[dict | None, float]:
         if not self.publish_layers or not hasattr(run, "layers"):
             return None, 0.0
         t = time.perf_counter()
+        if full and snapshot is not None and set(snapshot.layers) >= set((*EVERY_EPOCH, *PERIODIC, *AT_REMESH)):
+            V = np.asarray(run.vertices)
+            if snapshot.vertices.shape == V.shape and np.array_equal(snapshot.vertices, V):
+                # the run just snapshotted this very state: its layers are already computed
+                dt = time.perf_counter() - t
+                self.layer_seconds += dt
+                return dict(snapshot.layers), dt
         names = (*EVERY_EPOCH, *PERIODIC, *AT_REMESH) if full else EVERY_EPOCH + (PERIODIC if periodic else ())
         out = run.layers(names)
         dt = time.perf_counter() - t
@@ -236,7 +244,7 @@ class RunWorker:
                 self.on_started(run)
             snaps = list(run.snapshots)
             self.state = "paused" if self.paused else "running"
-            layers, lt = self._layers(run, True)
+            layers, lt = self._layers(run, True, snapshot=snaps[-1] if snaps else None)
             self._put(Update("started", run.epoch, run.total_epochs, None,
                              np.array(run.vertices, dtype=np.float64), np.array(run.faces),
                              np.array(run.selection), None, snaps[-1] if snaps else None,
@@ -264,7 +272,7 @@ class RunWorker:
                 if new_snap is not None and self.on_snapshot is not None:
                     self.on_snapshot(run, new_snap)
                 renders = run.latest_renders
-                layers, lt = self._layers(run, changed, run.epoch % self.costly_layers_every == 0)
+                layers, lt = self._layers(run, changed, run.epoch % self.costly_layers_every == 0, new_snap)
                 self._put(Update("epoch", run.epoch, run.total_epochs, info,
                                  np.array(run.vertices, dtype=np.float64),
                                  np.array(F) if changed else None,
