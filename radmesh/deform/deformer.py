@@ -13,7 +13,7 @@ import torch
 from scipy.sparse.csgraph import connected_components as _cc
 
 from radmesh.deform.procrustes import procrustes_rotations, procrustes_svd
-from radmesh.deform.rhs import RHSAssemble
+from radmesh.deform.rhs import transform_rhs
 from radmesh.deform.scale_clamp import ScaleClamp
 from radmesh.deform.solver import SPDSolver, SymmetricSolve
 from radmesh.errors import ConfigError, MeshError, SelectionError
@@ -292,10 +292,8 @@ class Deformer:
             return self.base_vertices + 0.0 * q[:, :3].to(self.dtype).sum() if \
                 isinstance(q, torch.Tensor) and q.requires_grad else self.base_vertices.clone()
         R, s = self._active_rotations_scales(q64)
-        dM = s[:, :, None] * R - self._eye
-        dM = torch.cat([dM, dM.new_zeros(1, 3, 3)], 0)
-        b = RHSAssemble.apply(dM, self._face_act, self._corner_face, self._corner_g,
-                              self._corner_row, self._nfree)
+        b = transform_rhs(R, s, self._face_act, self._corner_face, self._corner_g,
+                          self._corner_row, self._nfree)
         delta = SymmetricSolve.apply(b, self._solver)
         x_free = (self._vfree + delta).to(self.dtype)
         return self.base_vertices.index_copy(0, self._free_idx_t, x_free)

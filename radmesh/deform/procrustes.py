@@ -22,7 +22,7 @@ import torch
 DEGENERATE_TOL = 1e-9
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, fastmath=False, error_model="numpy")
 def _jacobi_eig3(B, W, Q):
     """Eigen-decomposition of the symmetric 3×3 ``B`` (overwritten): eigenvalues in W, vectors in
     the columns of Q."""
@@ -70,11 +70,11 @@ def _jacobi_eig3(B, W, Q):
         W[k] = B[k, k]
 
 
-@numba.njit(cache=True)
-def _svd3(A, U, sig, V, B, W, V0, Q, AV):
+@numba.njit(cache=True, error_model="numpy")
+def _svd3(A, U, sig, V, B, W, V0, Q, AV, av):
     """A = U·diag(sig)·Vᵀ, sig descending ≥ 0, U and V orthogonal (via the eigenvectors of AᵀA).
     ``V0`` is a warm start (an orthogonal guess of V, e.g. the rest shape's): the Jacobi sweeps run
-    on V0ᵀ·AᵀA·V0, which is nearly diagonal when the guess is good."""
+    on V0ᵀ·AᵀA·V0, which is nearly diagonal when the guess is good. ``av`` is (3,) scratch."""
     for r in range(3):
         for s in range(3):
             AV[r, s] = A[r, 0] * V0[0, s] + A[r, 1] * V0[1, s] + A[r, 2] * V0[2, s]
@@ -102,7 +102,6 @@ def _svd3(A, U, sig, V, B, W, V0, Q, AV):
                 tmp = V[k, i]
                 V[k, i] = V[k, m]
                 V[k, m] = tmp
-    av = np.empty(3)
     # u1
     for r in range(3):
         av[r] = A[r, 0] * V[0, 0] + A[r, 1] * V[1, 0] + A[r, 2] * V[2, 0]
@@ -125,14 +124,14 @@ def _svd3(A, U, sig, V, B, W, V0, Q, AV):
             U[r, 1] = av[r] / n2
     else:  # any unit vector orthogonal to u1
         ax = 0 if abs(U[0, 0]) < 0.6 else 1
-        e = np.zeros(3)
-        e[ax] = 1.0
-        d = e[0] * U[0, 0] + e[1] * U[1, 0] + e[2] * U[2, 0]
         for r in range(3):
-            e[r] -= d * U[r, 0]
-        ne = np.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
+            av[r] = 1.0 if r == ax else 0.0
+        d = av[0] * U[0, 0] + av[1] * U[1, 0] + av[2] * U[2, 0]
         for r in range(3):
-            U[r, 1] = e[r] / ne
+            av[r] -= d * U[r, 0]
+        ne = np.sqrt(av[0] ** 2 + av[1] ** 2 + av[2] ** 2)
+        for r in range(3):
+            U[r, 1] = av[r] / ne
         n2 = 0.0
     sig[1] = n2
     # u3 = u1 x u2, sign matched to A v3
@@ -149,14 +148,14 @@ def _svd3(A, U, sig, V, B, W, V0, Q, AV):
     sig[2] = s3
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _det3(M):
     return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
             - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
             + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _forward_kernel(E, c, t, V0, official, R, Ut, Vo, st, degenerate):
     n = E.shape[0]
     Q = np.empty((3, 3))
@@ -167,11 +166,12 @@ def _forward_kernel(E, c, t, V0, official, R, Ut, Vo, st, degenerate):
     B = np.empty((3, 3))
     W = np.empty(3)
     sig = np.empty(3)
+    av = np.empty(3)
     for i in range(n):
         for r in range(3):
             for s in range(3):
                 A[r, s] = E[i, r, s] + c[i, r] * t[i, s]
-        _svd3(A, U, sig, V, B, W, V0[i], Q, AV)
+        _svd3(A, U, sig, V, B, W, V0[i], Q, AV, av)
         degenerate[i] = abs(sig[0] - sig[1]) <= 1e-9
         if official:
             sg0, sg1, sg2 = -1.0, -1.0, 1.0
@@ -199,7 +199,7 @@ def _forward_kernel(E, c, t, V0, official, R, Ut, Vo, st, degenerate):
                     R[i, s, r] = acc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _backward_kernel(G, Ut, Vo, st, c, official, dt):
     n = G.shape[0]
     G0 = np.empty((3, 3))

@@ -73,3 +73,111 @@ class RHSAssemble(torch.autograd.Function):
             for j in range(3):
                 gdM = gdM.index_add(0, face_act[:, j], gsig)
         return gdM, None, None, None, None, None
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _face_sums(R, s, face_act, n_act, sig):
+    """sig[f] = Σ_j ΔM_{a_j} with ΔM_a = diag(s_a)·R_a − I (index ``n_act`` = pad, ΔM = 0)."""
+    for f in range(face_act.shape[0]):
+        for r in range(3):
+            for c in range(3):
+                sig[f, r, c] = 0.0
+        for j in range(3):
+            a = face_act[f, j]
+            if a == n_act:
+                continue
+            for r in range(3):
+                sr = s[a, r]
+                for c in range(3):
+                    sig[f, r, c] += sr * R[a, r, c]
+                sig[f, r, r] -= 1.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _transform_rhs_forward(R, s, face_act, corner_face, corner_g, corner_row, n_act, b):
+    sig = np.empty((face_act.shape[0], 3, 3))
+    _face_sums(R, s, face_act, n_act, sig)
+    for k in range(corner_face.shape[0]):
+        f = corner_face[k]
+        row = corner_row[k]
+        g0 = corner_g[k, 0]
+        g1 = corner_g[k, 1]
+        g2 = corner_g[k, 2]
+        for r in range(3):
+            b[row, r] += sig[f, r, 0] * g0 + sig[f, r, 1] * g1 + sig[f, r, 2] * g2
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _transform_rhs_backward(gb, R, s, face_act, corner_face, corner_g, corner_row, n_act, gR, gs):
+    nf = face_act.shape[0]
+    gsig = np.zeros((nf, 3, 3))
+    for k in range(corner_face.shape[0]):
+        f = corner_face[k]
+        row = corner_row[k]
+        for r in range(3):
+            gr = gb[row, r]
+            for c in range(3):
+                gsig[f, r, c] += gr * corner_g[k, c]
+    gdM = np.zeros((n_act, 3, 3))
+    for f in range(nf):
+        for j in range(3):
+            a = face_act[f, j]
+            if a == n_act:
+                continue
+            for r in range(3):
+                for c in range(3):
+                    gdM[a, r, c] += gsig[f, r, c]
+    for a in range(n_act):
+        for r in range(3):
+            sr = s[a, r]
+            acc = 0.0
+            for c in range(3):
+                gR[a, r, c] = sr * gdM[a, r, c]
+                acc += gdM[a, r, c] * R[a, r, c]
+            gs[a, r] = acc
+
+
+class TransformRHS(torch.autograd.Function):
+    """b (n_free,3) = B(ΔM) with ΔM_a = diag(s_a)·R_a − I built inside (one fused pass on CPU).
+
+    Inputs: R (k,3,3) and s (k,3) float64 (the active vertices' rotations and clamped scales) and
+    the constant index arrays of :class:`RHSAssemble` (``face_act`` uses k as the zero pad).
+    Differentiable in R and s; other devices go through torch ops and :class:`RHSAssemble`.
+    """
+
+    @staticmethod
+    def forward(ctx, R, s, face_act, corner_face, corner_g, corner_row, n_free: int):
+        ctx.consts = (face_act, corner_face, corner_g, corner_row)
+        ctx.save_for_backward(R, s)
+        b = np.zeros((n_free, 3))
+        _transform_rhs_forward(R.detach().contiguous().numpy(), s.detach().contiguous().numpy(),
+                               face_act.numpy(), corner_face.numpy(), corner_g.numpy(),
+                               corner_row.numpy(), R.shape[0], b)
+        return torch.from_numpy(b)
+
+    @staticmethod
+    def backward(ctx, gb):
+        face_act, corner_face, corner_g, corner_row = ctx.consts
+        R, s = ctx.saved_tensors
+        gR = np.empty((R.shape[0], 3, 3))
+        gs = np.empty((R.shape[0], 3))
+        _transform_rhs_backward(gb.detach().contiguous().numpy(), R.detach().contiguous().numpy(),
+                                s.detach().contiguous().numpy(), face_act.numpy(),
+                                corner_face.numpy(), corner_g.numpy(), corner_row.numpy(),
+                                R.shape[0], gR, gs)
+        return torch.from_numpy(gR), torch.from_numpy(gs), None, None, None, None, None
+
+
+def transform_rhs(R: torch.Tensor, s: torch.Tensor, face_act: torch.Tensor,
+                  corner_face: torch.Tensor, corner_g: torch.Tensor, corner_row: torch.Tensor,
+                  n_free: int) -> torch.Tensor:
+    """The global-step RHS b (n_free,3) float64 from rotations R (k,3,3) and scales s (k,3).
+
+    CPU: the fused :class:`TransformRHS`; elsewhere ΔM = s·R − I (plus a zero pad row) in torch
+    and :class:`RHSAssemble`. Same value either way, differentiable in R and s.
+    """
+    if R.device.type == "cpu":
+        return TransformRHS.apply(R, s, face_act, corner_face, corner_g, corner_row, n_free)
+    dM = s[:, :, None] * R - torch.eye(3, dtype=R.dtype, device=R.device)
+    dM = torch.cat([dM, dM.new_zeros(1, 3, 3)], 0)
+    return RHSAssemble.apply(dM, face_act, corner_face, corner_g, corner_row, n_free)

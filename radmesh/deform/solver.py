@@ -187,8 +187,9 @@ def _qdldl_factor(A: sp.csr_matrix):
         raise ValueError("non-positive pivot: the matrix is not positive definite")
     L = sp.csc_matrix(L)
     Lr = L.tocsr()
-    return (Lr.indptr.astype(np.int64), Lr.indices.astype(np.int64), Lr.data,
-            L.indptr.astype(np.int64), L.indices.astype(np.int64), np.ascontiguousarray(L.data),
+    # int32 indices: the solves stream L twice per call, so its size is what they cost
+    return (Lr.indptr.astype(np.int64), Lr.indices.astype(np.int32), Lr.data,
+            L.indptr.astype(np.int64), L.indices.astype(np.int32), np.ascontiguousarray(L.data),
             1.0 / d, np.asarray(perm, dtype=np.int64))
 
 
