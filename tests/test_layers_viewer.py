@@ -282,3 +282,43 @@ def test_throttled_refresh_still_shows_the_final_state(gl, case, tmp_path):
         v.close()
         ps.clear_user_callback()
         ps.remove_everything()
+
+
+@pytest.mark.gui
+def test_texture_orientation_matches_obj_convention(gl, tmp_path):
+    """OBJ v=1 is the PNG's top row: a quad whose texture is red on top, blue below shows red in
+    the upper half of the screen and blue in the lower half."""
+    from PIL import Image
+
+    from app.viewer import Viewer
+    from radmesh.mesh import save_mesh
+
+    ps = gl
+    tex = np.zeros((64, 64, 3), np.uint8)
+    tex[:32] = (230, 20, 20)
+    tex[32:] = (20, 20, 230)
+    Image.fromarray(tex).save(tmp_path / "q.png")
+    V = np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = np.array([[0.0, 0], [1, 0], [1, 1], [0, 1]])[F]
+    save_mesh(tmp_path / "q.obj", V, F, corner_uvs=uv, texture_path=tmp_path / "q.png")
+    (tmp_path / "q.mtl").write_text("newmtl material0\nKd 1 1 1\nmap_Kd q.png\n")
+    ps.remove_everything()
+    v = Viewer(tmp_path / "q.obj", tmp_path / "session")
+    v.attach()
+    try:
+        v.show_layer("texture")
+        ps.look_at((0.0, 0.0, 4.0), (0.0, 0.0, 0.0))
+        _tick(ps, 3)
+        img = ps.screenshot_to_buffer(transparent_bg=True, include_UI=False)
+        rgb, fg = img[..., :3].astype(int), img[..., 3] > 0
+        rows = np.flatnonzero(fg.any(1))
+        mid = (rows.min() + rows.max()) // 2
+        top, bot = rgb[:mid][fg[:mid]], rgb[mid + 1:][fg[mid + 1:]]
+        assert len(top) > 1000 and len(bot) > 1000
+        assert np.mean(top[:, 0] > top[:, 2] + 50) > 0.9       # red above
+        assert np.mean(bot[:, 2] > bot[:, 0] + 50) > 0.9       # blue below
+    finally:
+        v.close()
+        ps.clear_user_callback()
+        ps.remove_everything()
