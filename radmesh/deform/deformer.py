@@ -12,6 +12,7 @@ import scipy.sparse as sp
 import torch
 from scipy.sparse.csgraph import connected_components as _cc
 
+from radmesh.deform._setup_kernels import face_geometry, vertex_covariances
 from radmesh.deform.procrustes import procrustes_rotations, procrustes_svd
 from radmesh.deform.rhs import transform_rhs
 from radmesh.deform.scale_clamp import ScaleClamp
@@ -104,12 +105,7 @@ class Deformer:
         sel = _as_selection(selection, n)
 
         # ---- per-face geometry: edge k is opposite corner k ----
-        i0, i1, i2 = F[:, 0], F[:, 1], F[:, 2]
-        v0, v1, v2 = V[i0], V[i1], V[i2]
-        d = np.stack([v2 - v1, v0 - v2, v1 - v0], axis=1)           # (m,3,3) edge vectors
-        l2 = (d * d).sum(-1)
-        cr = np.cross(d[:, 2], -d[:, 1])                               # (v1-v0) x (v2-v0)
-        area = 0.5 * np.sqrt((cr * cr).sum(-1))
+        d, l2, cr, area = face_geometry(V, F)       # (m,3,3) edge vectors, (v1-v0) x (v2-v0)
         diag2 = float(((V.max(0) - V.min(0)) ** 2).sum())
         bad = np.flatnonzero(area <= 1e-12 * diag2)
         if len(bad):
@@ -196,8 +192,7 @@ class Deformer:
         if len(act_idx):
             Amass = np.asarray(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal())
             sign = -1.0 if rotation == "official" else 1.0
-            Gf = np.matmul((d * omega_he[:, :, None]).transpose(0, 2, 1), d)   # Σ_k ω_k d_k d_kᵀ
-            E = sign * (inc[act_idx] @ Gf.reshape(m, 9)).reshape(-1, 3, 3)
+            E = vertex_covariances(F, d, omega_he, amap, len(act_idx), sign)  # Σ_f Σ_k ω_k d_k d_kᵀ
             c = self.lam * Amass[act_idx, None] * Nrm[act_idx]
             self._E = torch.as_tensor(E, dtype=torch.float64)           # CPU copy for numba
             self._c = torch.as_tensor(c, dtype=torch.float64)
@@ -233,7 +228,11 @@ class Deformer:
             # d[:, k2] = v_{k+1} − v_k, so −d = v_a − v_b;  d[:, k1] = v_k − v_{k+2} = v_a − v_c
             corner_free = free[F]                                       # (m,3)
             cf, ck = np.nonzero(corner_free)
-            act_faces, face_local = np.unique(cf, return_inverse=True)
+            first = np.empty(len(cf), dtype=bool)                       # cf is sorted
+            first[:1] = True
+            np.not_equal(cf[1:], cf[:-1], out=first[1:])
+            act_faces = cf[first]
+            face_local = np.cumsum(first) - 1
             self._face_act = torch.as_tensor(amap[F[act_faces]], device=self.device)   # (Fa,3)
             self._corner_face = torch.as_tensor(face_local.reshape(-1), device=self.device)
             self._corner_g = torch.as_tensor(g[cf, ck], **f64)         # (C,3)
