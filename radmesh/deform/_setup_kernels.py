@@ -81,3 +81,85 @@ def vertex_covariances(F: np.ndarray, d: np.ndarray, omega_he: np.ndarray, amap:
     _vertex_covariances(np.ascontiguousarray(F), d, np.ascontiguousarray(omega_he),
                         np.ascontiguousarray(amap), n_act, float(sign), E)
     return E
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _voronoi_areas(F, l2, cot, area, n, out):
+    for f in range(F.shape[0]):
+        obtuse = -1
+        for k in range(3):
+            if cot[f, k] < 0.0:
+                obtuse = k
+        for k in range(3):
+            if obtuse >= 0:
+                a = 0.5 * area[f] if k == obtuse else 0.25 * area[f]
+            else:
+                k1 = (k + 1) % 3
+                k2 = (k + 2) % 3
+                a = 0.125 * (l2[f, k1] * cot[f, k1] + l2[f, k2] * cot[f, k2])
+            out[F[f, k]] += a
+
+
+def voronoi_areas(F: np.ndarray, l2: np.ndarray, cot: np.ndarray, area: np.ndarray,
+                  n: int) -> np.ndarray:
+    """Mixed Voronoi vertex areas (n,) float64 (Meyer et al.: the cot formula in non-obtuse
+    faces, A/2 at an obtuse corner and A/4 at the other two), from the per-face squared edge
+    lengths l2 (m,3), corner cotangents cot (m,3) (corner k opposite edge k) and areas (m,)."""
+    out = np.zeros(n)
+    _voronoi_areas(np.ascontiguousarray(F), l2, np.ascontiguousarray(cot), area, n, out)
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _count_free_corners(F, free):
+    nc = 0
+    nf = 0
+    for f in range(F.shape[0]):
+        c = 0
+        for k in range(3):
+            if free[F[f, k]]:
+                c += 1
+        nc += c
+        if c:
+            nf += 1
+    return nc, nf
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _fill_free_corners(F, free, fmap, amap, kappa, d, face_act, corner_face, corner_g, corner_row):
+    ic = 0
+    jf = 0
+    for f in range(F.shape[0]):
+        any_free = False
+        for k in range(3):
+            if not free[F[f, k]]:
+                continue
+            any_free = True
+            k1 = (k + 1) % 3
+            k2 = (k + 2) % 3
+            # g = κ_ab (v_a − v_b) + κ_ca (v_a − v_c): −d[k2] = v_a − v_b, d[k1] = v_a − v_c
+            for r in range(3):
+                corner_g[ic, r] = (kappa[f, k2] * (-d[f, k2, r])) + (kappa[f, k1] * d[f, k1, r])
+            corner_face[ic] = jf
+            corner_row[ic] = fmap[F[f, k]]
+            ic += 1
+        if any_free:
+            for k in range(3):
+                face_act[jf, k] = amap[F[f, k]]
+            jf += 1
+
+
+def free_corners(F, free, fmap, amap, kappa, d):
+    """The global-step RHS constants for the corners at free vertices, in face order: per face
+    touching a free vertex its active indices ``face_act`` (Fa,3); per free corner its local face
+    ``corner_face`` (C,), vector g = κ_ab(v_a − v_b) + κ_ca(v_a − v_c) ``corner_g`` (C,3) and
+    free row ``corner_row`` (C,)."""
+    F = np.ascontiguousarray(F)
+    nc, nf = _count_free_corners(F, free)
+    face_act = np.empty((nf, 3), dtype=np.int64)
+    corner_face = np.empty(nc, dtype=np.int64)
+    corner_g = np.empty((nc, 3))
+    corner_row = np.empty(nc, dtype=np.int64)
+    _fill_free_corners(F, free, fmap, amap, np.ascontiguousarray(kappa), d, face_act, corner_face,
+                       corner_g, corner_row)
+    return face_act, corner_face, corner_g, corner_row

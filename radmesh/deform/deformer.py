@@ -6,13 +6,13 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import igl
 import numpy as np
 import scipy.sparse as sp
 import torch
 from scipy.sparse.csgraph import connected_components as _cc
 
-from radmesh.deform._setup_kernels import face_geometry, vertex_covariances
+from radmesh.deform._setup_kernels import (face_geometry, free_corners, vertex_covariances,
+                                           voronoi_areas)
 from radmesh.deform.procrustes import procrustes_rotations, procrustes_svd
 from radmesh.deform.rhs import transform_rhs
 from radmesh.deform.scale_clamp import ScaleClamp
@@ -190,7 +190,7 @@ class Deformer:
 
         # ---- local step constants for the active vertices ----
         if len(act_idx):
-            Amass = np.asarray(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal())
+            Amass = voronoi_areas(F, l2, cot, area, n)                  # igl's VORONOI mass
             sign = -1.0 if rotation == "official" else 1.0
             E = vertex_covariances(F, d, omega_he, amap, len(act_idx), sign)  # Σ_f Σ_k ω_k d_k d_kᵀ
             c = self.lam * Amass[act_idx, None] * Nrm[act_idx]
@@ -223,20 +223,11 @@ class Deformer:
         # corner k of face f (vertex a): g = κ_ab (v_a − v_b) + κ_ca (v_a − v_c), where edge ab is
         # opposite corner k+2 and edge ca opposite corner k+1
         if nfree:
-            k1, k2 = [1, 2, 0], [2, 0, 1]
-            g = (kappa[:, k2, None] * (-d[:, k2])) + (kappa[:, k1, None] * d[:, k1])
-            # d[:, k2] = v_{k+1} − v_k, so −d = v_a − v_b;  d[:, k1] = v_k − v_{k+2} = v_a − v_c
-            corner_free = free[F]                                       # (m,3)
-            cf, ck = np.nonzero(corner_free)
-            first = np.empty(len(cf), dtype=bool)                       # cf is sorted
-            first[:1] = True
-            np.not_equal(cf[1:], cf[:-1], out=first[1:])
-            act_faces = cf[first]
-            face_local = np.cumsum(first) - 1
-            self._face_act = torch.as_tensor(amap[F[act_faces]], device=self.device)   # (Fa,3)
-            self._corner_face = torch.as_tensor(face_local.reshape(-1), device=self.device)
-            self._corner_g = torch.as_tensor(g[cf, ck], **f64)         # (C,3)
-            self._corner_row = torch.as_tensor(fmap[F[cf, ck]], device=self.device)
+            fa, cfc, cg, crow = free_corners(F, free, fmap, amap, kappa, d)
+            self._face_act = torch.as_tensor(fa, device=self.device)   # (Fa,3)
+            self._corner_face = torch.as_tensor(cfc, device=self.device)
+            self._corner_g = torch.as_tensor(cg, **f64)                # (C,3)
+            self._corner_row = torch.as_tensor(crow, device=self.device)
         self._nfree = nfree
         self._eye = torch.eye(3, **f64)
 
