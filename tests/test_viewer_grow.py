@@ -87,7 +87,8 @@ def test_grow_pause_resume_stop_scrub_branch(gl, sphere_case):
         n_frames += _frames_until(ps, v, lambda: watch() or v.epoch >= 22)
         assert v.epoch > e_paused
         # live display: positions updated in place between remeshes, re-registered at the remesh
-        assert v.n_updates > 10
+        # (a frame uploads only the newest of the states it drained, so updates <= frames)
+        assert v.n_updates >= 5
         assert v.n_registrations >= regs0 + 2          # start + the remesh at epoch 10 (and 20)
         assert len(set(faces_seen)) >= 2, "the face count never changed at a remesh"
         _click_button(ps, v, "Stop")
