@@ -76,12 +76,16 @@ class RHSAssemble(torch.autograd.Function):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _face_sums(R, s, face_act, n_act, sig):
-    """sig[f] = Σ_j ΔM_{a_j} with ΔM_a = diag(s_a)·R_a − I (index ``n_act`` = pad, ΔM = 0)."""
+def _transform_rhs_forward(R, s, face_act, corner_face, corner_g, corner_row, n_act, b):
+    """b[row_k] += (Σ_j ΔM_{a_j})·g_k with ΔM_a = diag(s_a)·R_a − I; corners grouped by face
+    (``corner_face`` non-decreasing), so each face's sum is formed once, in registers."""
+    sig = np.empty((3, 3))
+    nc = corner_face.shape[0]
+    k = 0
     for f in range(face_act.shape[0]):
         for r in range(3):
             for c in range(3):
-                sig[f, r, c] = 0.0
+                sig[r, c] = 0.0
         for j in range(3):
             a = face_act[f, j]
             if a == n_act:
@@ -89,45 +93,44 @@ def _face_sums(R, s, face_act, n_act, sig):
             for r in range(3):
                 sr = s[a, r]
                 for c in range(3):
-                    sig[f, r, c] += sr * R[a, r, c]
-                sig[f, r, r] -= 1.0
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _transform_rhs_forward(R, s, face_act, corner_face, corner_g, corner_row, n_act, b):
-    sig = np.empty((face_act.shape[0], 3, 3))
-    _face_sums(R, s, face_act, n_act, sig)
-    for k in range(corner_face.shape[0]):
-        f = corner_face[k]
-        row = corner_row[k]
-        g0 = corner_g[k, 0]
-        g1 = corner_g[k, 1]
-        g2 = corner_g[k, 2]
-        for r in range(3):
-            b[row, r] += sig[f, r, 0] * g0 + sig[f, r, 1] * g1 + sig[f, r, 2] * g2
+                    sig[r, c] += sr * R[a, r, c]
+                sig[r, r] -= 1.0
+        while k < nc and corner_face[k] == f:
+            row = corner_row[k]
+            g0 = corner_g[k, 0]
+            g1 = corner_g[k, 1]
+            g2 = corner_g[k, 2]
+            for r in range(3):
+                b[row, r] += sig[r, 0] * g0 + sig[r, 1] * g1 + sig[r, 2] * g2
+            k += 1
 
 
 @numba.njit(cache=True, error_model="numpy")
 def _transform_rhs_backward(gb, R, s, face_act, corner_face, corner_g, corner_row, n_act, gR, gs):
-    nf = face_act.shape[0]
-    gsig = np.zeros((nf, 3, 3))
-    for k in range(corner_face.shape[0]):
-        f = corner_face[k]
-        row = corner_row[k]
-        for r in range(3):
-            gr = gb[row, r]
-            for c in range(3):
-                gsig[f, r, c] += gr * corner_g[k, c]
+    """The transpose of :func:`_transform_rhs_forward`: fills gR (k,3,3) and gs (k,3)."""
+    gsig = np.empty((3, 3))
     gdM = np.zeros((n_act, 3, 3))
-    for f in range(nf):
+    nc = corner_face.shape[0]
+    k = 0
+    for f in range(face_act.shape[0]):
+        for r in range(3):
+            for c in range(3):
+                gsig[r, c] = 0.0
+        while k < nc and corner_face[k] == f:
+            row = corner_row[k]
+            for r in range(3):
+                gr = gb[row, r]
+                for c in range(3):
+                    gsig[r, c] += gr * corner_g[k, c]
+            k += 1
         for j in range(3):
             a = face_act[f, j]
             if a == n_act:
                 continue
             for r in range(3):
                 for c in range(3):
-                    gdM[a, r, c] += gsig[f, r, c]
-    for a in range(n_act):
+                    gdM[a, r, c] += gsig[r, c]
+    for a in range(n_act):                   # ΔM = diag(s)·R − I: one sequential pass
         for r in range(3):
             sr = s[a, r]
             acc = 0.0
@@ -141,7 +144,8 @@ class TransformRHS(torch.autograd.Function):
     """b (n_free,3) = B(ΔM) with ΔM_a = diag(s_a)·R_a − I built inside (one fused pass on CPU).
 
     Inputs: R (k,3,3) and s (k,3) float64 (the active vertices' rotations and clamped scales) and
-    the constant index arrays of :class:`RHSAssemble` (``face_act`` uses k as the zero pad).
+    the constant index arrays of :class:`RHSAssemble` (``face_act`` uses k as the zero pad; the
+    corners must be grouped by face, ``corner_face`` non-decreasing, as the deformer builds them).
     Differentiable in R and s; other devices go through torch ops and :class:`RHSAssemble`.
     """
 
