@@ -61,7 +61,9 @@ class Deformer:
         whose rest rotation is not I use the axis–angle rotation) or ``"textbook"``.
     device : torch device for inputs/outputs ("cpu", "cuda", ...).
     dtype : output dtype (float32 default; float64 for gradcheck).
-    solver : ``"auto"`` | ``"cholespy"`` | ``"scipy"``.
+    solver : ``"auto"`` | ``"qdldl"`` | ``"cholespy"`` | ``"scipy"`` (see :class:`SPDSolver`: auto is
+        qdldl on CPU — the fastest set-up — else cholespy; ``"cholespy"`` has the faster solves,
+        about 2× less per forward+backward solve pair at 58k faces, at about 2× the factor time).
 
     Attributes
     ----------
