@@ -3,6 +3,10 @@ Spot meshes (whole mesh and 70 % pinned), against libigl's arap_precomputation a
 iteration measured in the same run. Prints a table of medians (seconds / milliseconds).
 
     python bench/deform_bench.py [--repeats 5] [--threads 1 2] [--meshes spot_18k.obj spot_58k.obj]
+                                 [--solvers auto cholespy]
+
+``auto`` is qdldl's LDLᵀ on CPU (fast factorization); the ``cholespy`` rows are the previous
+route (about 2× the factor time, faster solves), measured in the same run for comparison.
 """
 
 from __future__ import annotations
@@ -52,10 +56,10 @@ def med(fn, repeats: int) -> float:
     return statistics.median(ts)
 
 
-def bench_case(V, F, sel, repeats: int, rotation: str):
+def bench_case(V, F, sel, repeats: int, rotation: str, solver: str = "auto"):
     from radmesh.deform import Deformer
-    setup = med(lambda: Deformer(V, F, sel, rotation=rotation), repeats)
-    d = Deformer(V, F, sel, rotation=rotation)
+    setup = med(lambda: Deformer(V, F, sel, rotation=rotation, solver=solver), repeats)
+    d = Deformer(V, F, sel, rotation=rotation, solver=solver)
     g = torch.Generator().manual_seed(0)
     q = d.initial_quantity()
     q = (q + 0.05 * torch.randn(q.shape, generator=g)).requires_grad_(True)
@@ -98,6 +102,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--meshes", nargs="+", default=["spot_18k.obj", "spot_58k.obj"])
+    ap.add_argument("--solvers", nargs="+", default=["auto", "cholespy"])
     ap.add_argument("--rotation", default="official", choices=["official", "textbook"])
     args = ap.parse_args()
     from radmesh.mesh import load_mesh
@@ -108,12 +113,13 @@ def main() -> None:
         V, F = m.vertices, m.faces
         for case, sel in (("full", None), ("pin70", pinned70(V, F))):
             igl_setup, igl_solve = bench_igl(V, F, sel, args.repeats)
-            for nt in args.threads:
-                torch.set_num_threads(nt)
-                s, fb, fw, backend = bench_case(V, F, sel, args.repeats, args.rotation)
-                rows.append((name, len(F), case, nt, s, fb, fw, igl_setup, igl_solve, backend))
-                print(f"  {name} {case} threads={nt}: setup {s:.4f} s, fwd+bwd {fb * 1e3:.2f} ms",
-                      file=sys.stderr, flush=True)
+            for solver in args.solvers:
+                for nt in args.threads:
+                    torch.set_num_threads(nt)
+                    s, fb, fw, backend = bench_case(V, F, sel, args.repeats, args.rotation, solver)
+                    rows.append((name, len(F), case, nt, s, fb, fw, igl_setup, igl_solve, backend))
+                    print(f"  {name} {case} {backend} threads={nt}: setup {s:.4f} s, "
+                          f"fwd+bwd {fb * 1e3:.2f} ms", file=sys.stderr, flush=True)
     print(f"\nDeformer ({args.rotation}) vs libigl ARAP (spokes and rims), medians of "
           f"{args.repeats} (set-up) / {3 * args.repeats} (per-iteration) runs after 1 warm-up; "
           f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}\n")

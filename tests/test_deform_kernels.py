@@ -15,6 +15,7 @@ from conftest import icosphere
 from radmesh.deform import Deformer
 from radmesh.deform._setup_kernels import face_geometry, voronoi_areas
 from radmesh.deform.rhs import RHSAssemble, TransformRHS
+from radmesh.deform import solver as solver_mod
 from radmesh.deform.solver import SPDSolver
 from radmesh.errors import MeshError
 
@@ -59,9 +60,11 @@ def test_qdldl_solver_matches_superlu(k):
 
 
 @needs_qdldl
-def test_auto_is_qdldl_on_cpu_and_indefinite_matrix_errors():
+def test_auto_is_qdldl_on_small_cpu_systems_and_indefinite_matrix_errors(monkeypatch):
     A = _laplacian_system(*_bumpy_sphere())
     assert SPDSolver(A, torch.device("cpu")).backend == "qdldl"
+    monkeypatch.setattr(solver_mod, "QDLDL_AUTO_MAX_N", A.shape[0] - 1)
+    assert SPDSolver(A, torch.device("cpu")).backend == "cholespy"
     bad = sp.csr_matrix(np.diag([1.0, -2.0, 3.0]))
     with pytest.raises(MeshError, match="qdldl could not factorize"):
         SPDSolver(bad, torch.device("cpu"), "qdldl")

@@ -62,8 +62,8 @@ class Deformer:
     device : torch device for inputs/outputs ("cpu", "cuda", ...).
     dtype : output dtype (float32 default; float64 for gradcheck).
     solver : ``"auto"`` | ``"qdldl"`` | ``"cholespy"`` | ``"scipy"`` (see :class:`SPDSolver`: auto is
-        qdldl on CPU — the fastest set-up — else cholespy; ``"cholespy"`` has the faster solves,
-        about 2× less per forward+backward solve pair at 58k faces, at about 2× the factor time).
+        qdldl on CPU up to 15000 free vertices — the fastest set-up — else cholespy, whose solves
+        are 2-3× faster on large systems, at about 2× the factor time).
 
     Attributes
     ----------

@@ -1,8 +1,9 @@
 """A factor-once sparse SPD solver with a one-solve backward (custom autograd Function).
 
-On CPU the default route is qdldl's LDLᵀ (AMD ordering; about 2× faster to factor than cholespy's
-CPU path at 58k faces) with compiled (numba) multi-right-hand-side triangular solves; on other
-devices, or when qdldl is not installed, cholespy (double); scipy's SuperLU is the last resort.
+On CPU, for systems up to ``QDLDL_AUTO_MAX_N`` unknowns, the default route is qdldl's LDLᵀ (AMD
+ordering; about 2× faster to factor than cholespy's CPU path) with compiled (numba)
+multi-right-hand-side triangular solves; larger systems, other devices, or a machine without
+qdldl use cholespy (double), whose solves are faster; scipy's SuperLU is the last resort.
 """
 
 from __future__ import annotations
@@ -16,6 +17,12 @@ import torch
 from radmesh.errors import MeshError
 
 SOLVERS = ("auto", "qdldl", "cholespy", "scipy")
+#: ``"auto"`` on CPU uses qdldl up to this many unknowns and cholespy above: qdldl factors about
+#: 2× faster, but once its factor (~40·n nonzeros, AMD ordering) outgrows the cache its solves
+#: cost 2-3× cholespy's (bench/deform_bench.py, 2-core box: n = 9k: set-up 0.04 vs 0.08 s at
+#: equal forward+backward; n = 29k: forward+backward 48 vs 39 ms, and the run loop pays that
+#: every epoch, the set-up once per remesh).
+QDLDL_AUTO_MAX_N = 15000
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -92,8 +99,8 @@ class SPDSolver:
     ----------
     A : (n,n) scipy.sparse matrix, float64, SPD.
     device : torch.device of the right-hand sides.
-    backend : ``"auto"`` (CPU: qdldl LDLᵀ if installed, else cholespy CholeskySolverD; other
-        devices: cholespy; scipy's SuperLU if those fail), ``"qdldl"``, ``"cholespy"`` or
+    backend : ``"auto"`` (CPU with n ≤ ``QDLDL_AUTO_MAX_N``: qdldl LDLᵀ if installed; otherwise
+        cholespy CholeskySolverD; scipy's SuperLU if those fail), ``"qdldl"``, ``"cholespy"`` or
         ``"scipy"``.
 
     Attributes
@@ -117,7 +124,8 @@ class SPDSolver:
         self._lu = None
         self._ldl = None
         err = None
-        if backend == "qdldl" or (backend == "auto" and self.device.type == "cpu"):
+        if backend == "qdldl" or (backend == "auto" and self.device.type == "cpu"
+                                  and self.n <= QDLDL_AUTO_MAX_N):
             try:
                 self._ldl = _qdldl_factor(A)
                 self.backend = "qdldl"
