@@ -163,3 +163,20 @@ def free_corners(F, free, fmap, amap, kappa, d):
     _fill_free_corners(F, free, fmap, amap, np.ascontiguousarray(kappa), d, face_act, corner_face,
                        corner_g, corner_row)
     return face_act, corner_face, corner_g, corner_row
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _vertex_sum(F, x, out):
+    for f in range(F.shape[0]):
+        for j in range(3):
+            v = F[f, j]
+            for r in range(x.shape[1]):
+                out[v, r] += x[f, r]
+
+
+def vertex_sum(F: np.ndarray, x: np.ndarray, n: int) -> np.ndarray:
+    """out (n,k) float64: Σ over the faces around each vertex of the per-face rows x (m,k), added
+    in face order (the same sums as the vertex-face incidence matrix product)."""
+    out = np.zeros((n, x.shape[1]))
+    _vertex_sum(np.ascontiguousarray(F), np.ascontiguousarray(x, dtype=np.float64), out)
+    return out

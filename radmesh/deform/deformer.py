@@ -12,7 +12,7 @@ import torch
 from scipy.sparse.csgraph import connected_components as _cc
 
 from radmesh.deform._setup_kernels import (face_geometry, free_corners, vertex_covariances,
-                                           voronoi_areas)
+                                           vertex_sum, voronoi_areas)
 from radmesh.deform.procrustes import procrustes_rotations, procrustes_svd
 from radmesh.deform.rhs import transform_rhs
 from radmesh.deform.scale_clamp import ScaleClamp
@@ -168,9 +168,7 @@ class Deformer:
         self.solver_backend = None if self._solver is None else self._solver.backend
 
         # ---- normals, Voronoi areas ----
-        inc = sp.csr_matrix((np.ones(3 * m), (F.reshape(-1), np.repeat(np.arange(m), 3))),
-                            shape=(n, m))                            # vertex-face incidence
-        Nrm = inc @ cr
+        Nrm = vertex_sum(F, cr, n)                                    # area-weighted normals
         nn = np.linalg.norm(Nrm, axis=1, keepdims=True)
         has_normal = nn[:, 0] > 0
         Nrm = np.where(has_normal[:, None], Nrm / np.where(nn > 0, nn, 1.0), [0.0, 1.0, 0.0])
