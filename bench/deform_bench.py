@@ -3,10 +3,11 @@ Spot meshes (whole mesh and 70 % pinned), against libigl's arap_precomputation a
 iteration measured in the same run. Prints a table of medians (seconds / milliseconds).
 
     python bench/deform_bench.py [--repeats 5] [--threads 1 2] [--meshes spot_18k.obj spot_58k.obj]
-                                 [--solvers auto cholespy]
+                                 [--solvers qdldl cholespy]
 
-``auto`` is qdldl's LDLᵀ on CPU (fast factorization); the ``cholespy`` rows are the previous
-route (about 2× the factor time, faster solves), measured in the same run for comparison.
+Both CPU factorization routes are measured in the same run: qdldl's LDLᵀ (about 2× faster to
+factor) and cholespy (faster solves on large systems); the last column says which one
+``solver="auto"`` picks for that system (qdldl up to ``QDLDL_AUTO_MAX_N`` free vertices).
 """
 
 from __future__ import annotations
@@ -74,7 +75,9 @@ def bench_case(V, F, sel, repeats: int, rotation: str, solver: str = "auto"):
         with torch.no_grad():
             d(q)
 
-    return setup, med(fb, repeats * 3), med(fwd, repeats * 3), d.solver_backend
+    from radmesh.deform.solver import QDLDL_AUTO_MAX_N
+    auto = "qdldl" if d.free.sum() <= QDLDL_AUTO_MAX_N else "cholespy"
+    return setup, med(fb, repeats * 3), med(fwd, repeats * 3), f"{d.solver_backend} (auto: {auto})"
 
 
 def bench_igl(V, F, sel, repeats: int):
@@ -102,7 +105,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--meshes", nargs="+", default=["spot_18k.obj", "spot_58k.obj"])
-    ap.add_argument("--solvers", nargs="+", default=["auto", "cholespy"])
+    ap.add_argument("--solvers", nargs="+", default=["qdldl", "cholespy"])
     ap.add_argument("--rotation", default="official", choices=["official", "textbook"])
     args = ap.parse_args()
     from radmesh.mesh import load_mesh
@@ -124,7 +127,7 @@ def main() -> None:
           f"{args.repeats} (set-up) / {3 * args.repeats} (per-iteration) runs after 1 warm-up; "
           f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}\n")
     hdr = ("| mesh | F | case | torch threads | (a) set-up s | (b) fwd+bwd ms | fwd only ms | "
-           "igl arap_precomputation s | igl arap_solve (1 iter) ms | solver |")
+           "igl arap_precomputation s | igl arap_solve (1 iter) ms | solver (auto picks) |")
     print(hdr)
     print("|---" * 10 + "|")
     for name, nf, case, nt, s, fb, fw, isu, iso, be in rows:
