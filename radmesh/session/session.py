@@ -39,6 +39,9 @@ from radmesh.run.types import Snapshot, load_snapshot
 from radmesh.session.tree import EditNode
 from radmesh.session.worker import RunWorker
 
+#: The kinds of worker :meth:`Session.start` can run an edit in.
+WORKERS = ("thread", "process")
+
 SESSION_VERSION = 1
 TEXTURE_FILE = "texture.png"
 
@@ -355,12 +358,18 @@ class Session:
 
     def start(self, node_id: str, *, guidance_factory: Callable[[Any], Any] | None = None,
               torch_threads: int | None = None, queue_size: int = 4,
-              costly_layers_every: int = 5, publish_layers: bool = True) -> RunWorker:
-        """Start (in a worker thread) the run of a ``"new"`` edit. Returns the started worker.
+              costly_layers_every: int = 5, publish_layers: bool = True,
+              worker: str = "thread") -> Any:
+        """Start the run of a ``"new"`` edit. Returns the started worker.
 
         ``guidance_factory(config) -> Guidance`` overrides how the guidance is built (default:
         ``radmesh.guidance.make_guidance`` from the node's fields). ``publish_layers`` and
-        ``costly_layers_every`` go to the :class:`RunWorker` (attribute layers with the updates)."""
+        ``costly_layers_every`` go to the worker (attribute layers with the updates).
+        ``worker``: ``"thread"`` (a :class:`RunWorker`, the run lives in this process) or
+        ``"process"`` (a :class:`radmesh.session.ProcessRunWorker`: the run is built and stepped in
+        a spawned child, immune to a GUI holding the GIL; ``guidance_factory`` must then be
+        picklable, e.g. a module-level function). Either way the session's hooks (autosave of
+        ``session.json`` and ``result.npz``) run in this process."""
         node = self._node(node_id)
         if node.is_root:
             raise RunError("the original cannot be run; make an edit with new_edit first")
@@ -375,44 +384,48 @@ class Session:
         if norm is None and node.parent == "original" and self.source_path is not None:
             mesh = _SourceMesh(V, F, self.source_path)
 
-        def make_run() -> Any:
-            from radmesh.run import Run
-
-            guidance = (guidance_factory or _default_guidance)(config)
-            return Run(mesh, None if sel.all() else sel, config, guidance, out_dir=run_dir,
-                       normalization=norm)
-
-        return self._launch(node, make_run, torch_threads, queue_size, config.epochs,
+        make_run = _NewRun(mesh, None if sel.all() else sel, config, guidance_factory or _default_guidance,
+                           run_dir, norm)
+        return self._launch(node, make_run, torch_threads, queue_size, config.epochs, worker,
                             costly_layers_every=costly_layers_every, publish_layers=publish_layers)
 
     def resume(self, node_id: str, *, guidance: Any = None, torch_threads: int | None = None,
-               queue_size: int = 4, costly_layers_every: int = 5, publish_layers: bool = True) -> RunWorker:
-        """Continue a stopped or interrupted edit from its checkpoint (or last snapshot)."""
+               queue_size: int = 4, costly_layers_every: int = 5, publish_layers: bool = True,
+               worker: str = "thread") -> Any:
+        """Continue a stopped or interrupted edit from its checkpoint (or last snapshot).
+        ``worker`` as in :meth:`start` (``guidance`` must be picklable for ``"process"``)."""
         node = self._node(node_id)
         if node.status not in ("stopped", "interrupted", "paused"):
             raise RunError(f"edit {node_id} is {node.status}; only stopped or interrupted edits resume")
 
-        def make_run() -> Any:
-            from radmesh.run import Run
-
-            return Run.resume(self.run_dir(node_id), guidance=guidance)
-
-        return self._launch(node, make_run, torch_threads, queue_size, node.total_epochs,
+        return self._launch(node, _ResumeRun(self.run_dir(node_id), guidance), torch_threads, queue_size,
+                            node.total_epochs, worker,
                             costly_layers_every=costly_layers_every, publish_layers=publish_layers)
 
     def _launch(self, node: EditNode, make_run: Callable[[], Any], torch_threads: int | None,
-                queue_size: int, total: int, **worker_options: Any) -> RunWorker:
+                queue_size: int, total: int, worker: str = "thread", **worker_options: Any) -> Any:
+        if worker not in WORKERS:
+            raise RunError(f"worker must be one of {WORKERS}, got {worker!r}")
         with self._lock:
             node.status = "running"
             node.error = None
             node.total_epochs = int(total)
             self.current = node.id
             self.save()
-        w = RunWorker(make_run, queue_size=queue_size, torch_threads=torch_threads,
-                      on_started=lambda run: self._autosave(node.id, run, None),
-                      on_snapshot=lambda run, s: self._autosave(node.id, run, s),
-                      on_finished=lambda run, kind: self._finished(node.id, run, kind), **worker_options)
-        return w.start()
+        cls: Any = RunWorker
+        if worker == "process":
+            from radmesh.session.process_worker import ProcessRunWorker as cls
+        w = cls(make_run, queue_size=queue_size, torch_threads=torch_threads,
+                on_started=lambda run: self._autosave(node.id, run, None),
+                on_snapshot=lambda run, s: self._autosave(node.id, run, s),
+                on_finished=lambda run, kind: self._finished(node.id, run, kind), **worker_options)
+        try:
+            return w.start()
+        except RunError as e:        # e.g. an unpicklable guidance factory for the process worker
+            with self._lock:
+                node.status, node.error = "failed", str(e)
+                self.save()
+            raise
 
     # worker-thread hooks -----------------------------------------------------------------------
     def _autosave(self, node_id: str, run: Any, snapshot: Snapshot | None) -> None:
@@ -562,6 +575,38 @@ class TexturedGeometry:
     texture: np.ndarray
     kept: np.ndarray
     report: Any
+
+
+@dataclass
+class _NewRun:
+    """Builds a new edit's run (picklable, so a process worker can call it in its child)."""
+
+    mesh: Any
+    selection: np.ndarray | None
+    config: Any
+    guidance_factory: Callable[[Any], Any]
+    run_dir: Path
+    normalization: Any
+
+    def __call__(self) -> Any:
+        from radmesh.run import Run
+
+        guidance = self.guidance_factory(self.config)
+        return Run(self.mesh, self.selection, self.config, guidance, out_dir=self.run_dir,
+                   normalization=self.normalization)
+
+
+@dataclass
+class _ResumeRun:
+    """Resumes a run from its folder (picklable)."""
+
+    run_dir: Path
+    guidance: Any = None
+
+    def __call__(self) -> Any:
+        from radmesh.run import Run
+
+        return Run.resume(self.run_dir, guidance=self.guidance)
 
 
 @dataclass
