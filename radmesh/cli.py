@@ -40,7 +40,14 @@ def _run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="dotted override, e.g. --set deform.lam=6 (repeatable)")
     p.add_argument("--out", required=True, help="run folder to write")
+    _common_flags(p)
+
+
+def _common_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: the deformer's small solves are fastest single-threaded; "
+                        "the rasterizer's numba kernels use all cores regardless); 0 keeps torch's default")
 
 
 def _build_config(a: argparse.Namespace, has_selection: bool):
@@ -139,10 +146,14 @@ def main(argv: list[str] | None = None) -> int:
     _run_parser(sub)
     r = sub.add_parser("resume", help="continue a killed or interrupted run from its last snapshot")
     r.add_argument("dir", help="the run folder")
-    r.add_argument("--quiet", action="store_true")
+    _common_flags(r)
     sub.add_parser("eval", help="metrics and reports for run folders or meshes (radmesh eval -h)")
     sub.add_parser("models", help="list or download guidance model weights (radmesh models -h)")
     a = ap.parse_args(argv)
+    if a.threads > 0:
+        import torch
+
+        torch.set_num_threads(a.threads)
     return _guard(lambda: cmd_run(a) if a.cmd == "run" else cmd_resume(a))
 
 
