@@ -36,6 +36,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--window", default="960x600", help="window size WxH (default 960x600; software GL is fill-bound)")
     p.add_argument("--refresh-ms", type=float, default=500.0,
                    help="while a run streams, update the shown mesh at most every this many ms (default 500)")
+    p.add_argument("--worker", default=None, choices=["thread", "process"],
+                   help="where the optimizer runs: a thread, or a spawned process (immune to the GUI holding the GIL); "
+                        "default: the viewer's")
     return p.parse_args(argv)
 
 
@@ -78,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"radmesh-viewer: --window must look like 960x600, got {a.window!r}", file=sys.stderr)
         return 2
     viewer = Viewer(Path(a.mesh) if a.mesh else None, a.session,
-                    ViewerOptions(fps=a.fps, fps_running=a.fps_running, mesh_refresh_s=a.refresh_ms / 1e3))
+                    ViewerOptions(fps=a.fps, fps_running=a.fps_running, mesh_refresh_s=a.refresh_ms / 1e3,
+                                  **({"worker": a.worker} if a.worker else {})))
     viewer.attach()
     try:
         viewer.loop(max_frames=a.frames)

@@ -44,7 +44,11 @@ class ViewerOptions:
     run streams, update the shown mesh and layers at most every this many seconds;
     ``render_budget``: and also no more often than keeps re-rendering (measured; polyscope holds
     the GIL while it renders, which stalls the optimizer thread) under this fraction of the wall
-    time. The newest state is always the one shown, and the end of a run is shown at once."""
+    time. The newest state is always the one shown, and the end of a run is shown at once.
+    ``worker``: ``"thread"`` steps the run in a thread of the viewer's process; ``"process"`` in a
+    spawned child process (polyscope holds the GIL for every frame, which starves a thread; a
+    process only competes for CPU). ``stop_timeout``: seconds closing the viewer waits for a
+    running edit to stop and save before a process worker is terminated."""
 
     fps: float = 30.0
     fps_running: float = 10.0
@@ -52,6 +56,8 @@ class ViewerOptions:
     costly_layers_every: int = 5
     mesh_refresh_s: float = 0.5
     render_budget: float = 0.15
+    worker: str = "thread"
+    stop_timeout: float = 60.0
     default_mesh: Path = field(default_factory=lambda: Path(__file__).resolve().parent.parent / "assets" / "spot.obj")
 
     def __post_init__(self) -> None:
@@ -63,6 +69,10 @@ class ViewerOptions:
             raise ValueError("mesh_refresh_s must be >= 0")
         if not 0 < self.render_budget <= 1:
             raise ValueError("render_budget must be in (0, 1]")
+        if self.worker not in ("thread", "process"):
+            raise ValueError(f"worker must be 'thread' or 'process', got {self.worker!r}")
+        if self.stop_timeout <= 0:
+            raise ValueError("stop_timeout must be positive")
 
 
 class Viewer:
@@ -511,7 +521,8 @@ class Viewer:
                                          overrides=self.overrides())
             self.worker = self.session.start(node.id, guidance_factory=guidance_factory,
                                              torch_threads=self.opt.torch_threads,
-                                             costly_layers_every=self.opt.costly_layers_every)
+                                             costly_layers_every=self.opt.costly_layers_every,
+                                             worker=self.opt.worker)
         except RadmeshError as e:
             self.error(f"{type(e).__name__}: {e}")
             return False
@@ -526,7 +537,8 @@ class Viewer:
         assert self.session is not None
         try:
             self.worker = self.session.resume(self.node_id, torch_threads=self.opt.torch_threads,
-                                              costly_layers_every=self.opt.costly_layers_every)
+                                              costly_layers_every=self.opt.costly_layers_every,
+                                              worker=self.opt.worker)
         except RadmeshError as e:
             self.error(f"{type(e).__name__}: {e}")
             return False
@@ -535,7 +547,7 @@ class Viewer:
 
     def _stop_worker(self) -> None:
         if self.worker is not None and self.worker.alive:
-            self.worker.stop(wait=True)
+            self.worker.stop(wait=True, timeout=self.opt.stop_timeout)   # a process worker is terminated after it
             self.drain()
 
     def drain(self) -> int:

@@ -3,10 +3,12 @@ live on Spot (~23k faces), against the same run stepped headless, in one process
 
     python bench/viewer_bench.py [--epochs 8] [--backend xvfb|egl] [--fps 20] [--window 1280x800]
                                  [--mesh-refresh-ms 0] [--layer face_quality] [--costly-every 5]
+                                 [--workers thread,process]
 
 With ``--backend xvfb`` (default) it starts its own Xvfb and uses GLFW (real swaps, llvmpipe);
 ``egl`` renders off-screen (frame times there are not representative). Prints a table.
-Goal (issue 7): median frame <= 50 ms and GUI-run epochs/s >= 80% of headless.
+Goal (issue 7): median frame <= 50 ms and GUI-run epochs/s >= 80% of headless, for each viewer
+worker kind (``ViewerOptions.worker``: the run in a thread, or in a spawned child process).
 Goal (issue 9): publishing the attribute layers costs < 5% of an epoch (measured headless on the
 same run: cheap layers every epoch, the COSTLY ones every ``--costly-every`` epochs; and in the
 viewer run: the worker thread's layer time and the GUI thread's layer refresh time).
@@ -108,7 +110,7 @@ def worker_only(epochs: int, threads: int, costly_every: int) -> float:
 
 
 def gui(epochs: int, backend: str, fps: float, threads: int, window: tuple[int, int], refresh_ms: float,
-        layer: str, costly_every: int, render_budget: float) -> dict:
+        layer: str, costly_every: int, render_budget: float, worker: str = "thread") -> dict:
     import polyscope as ps
 
     from app.main import init_polyscope
@@ -118,7 +120,7 @@ def gui(epochs: int, backend: str, fps: float, threads: int, window: tuple[int, 
     ps.set_window_size(*window)
     v = Viewer(REPO / "assets/spot.obj", Path(tempfile.mkdtemp()) / "s",
                ViewerOptions(fps=fps, fps_running=fps, torch_threads=threads, mesh_refresh_s=refresh_ms / 1e3,
-                             costly_layers_every=costly_every, render_budget=render_budget))
+                             costly_layers_every=costly_every, render_budget=render_budget, worker=worker))
     v.attach()
     v.set_selection(np.load(REPO / "assets/spot_back_selection.npy"))
     v.guidance_idx = v.guidance_kinds.index("target")
@@ -164,34 +166,39 @@ def main() -> None:
                     help="ViewerOptions.render_budget (1: no adaptive throttling)")
     ap.add_argument("--layer", default="face_quality", help="layer shown while growing ('none': selection colours)")
     ap.add_argument("--costly-every", type=int, default=5, help="publish the COSTLY layers every k epochs")
+    ap.add_argument("--workers", default="thread,process", help="viewer worker kinds to measure (comma list)")
     a = ap.parse_args()
     win = tuple(int(x) for x in a.window.lower().split("x"))
     xv = _xvfb() if a.backend == "xvfb" else None
     try:
         h, layer_s, epoch_s, nf_h = headless(a.epochs, a.threads, a.costly_every)
         wo = worker_only(a.epochs, a.threads, a.costly_every)
-        r = gui(a.epochs, a.backend, a.fps, a.threads, win, a.mesh_refresh_ms, a.layer, a.costly_every,
-                a.render_budget)
+        rs = {k: gui(a.epochs, a.backend, a.fps, a.threads, win, a.mesh_refresh_ms, a.layer, a.costly_every,
+                     a.render_budget, worker=k) for k in a.workers.split(",")}
     finally:
         if xv is not None:
             xv[0].kill()
-    g, med, p95 = r["eps"], r["median"], r["p95"]
+    r = next(iter(rs.values()))
     print(f"\nviewer bench: Spot ({r['faces']} faces at the end), target guidance, {a.epochs} epochs, "
           f"backend {a.backend}, window {win[0]}x{win[1]}, GUI cap {a.fps:g} fps, mesh refresh "
           f"{a.mesh_refresh_ms:g} ms, render budget {a.render_budget:g}, layer shown {a.layer}, torch threads {a.threads}")
-    print(f"{'':34s}{'headless':>12s}{'viewer':>12s}{'no GUI':>12s}")
-    print(f"{'epochs / s':34s}{h:12.3f}{g:12.3f}{wo:12.3f}   (no GUI: session + worker thread only)")
-    print(f"{'GUI frame median (ms)':34s}{'-':>12s}{med:12.1f}")
-    print(f"{'GUI frame p95 (ms)':34s}{'-':>12s}{p95:12.1f}")
-    print(f"{'throughput vs headless':34s}{'':>12s}{100 * g / h:11.0f}%")
-    print(f"{'epoch time (ms)':34s}{1e3 * epoch_s:12.1f}{r['worker_step_ms']:12.1f}")
-    print(f"{'layer publishing / epoch (ms)':34s}{1e3 * layer_s:12.2f}{r['worker_layer_ms']:12.2f}")
-    print(f"{'  as % of an epoch':34s}{100 * layer_s / epoch_s:11.1f}%{100 * r['worker_layer_ms'] / r['worker_step_ms']:11.1f}%")
-    print(f"{'GUI layer refresh (ms, main thr.)':34s}{'-':>12s}{r['gui_layer_ms']:12.2f}")
-    print(f"goal: median <= 50 ms [{'ok' if med <= 50 else 'MISSED'}], throughput >= 80% "
-          f"[{'ok' if g >= 0.8 * h else 'MISSED'}], layers < 5% of an epoch "
-          f"[{'ok' if layer_s < 0.05 * epoch_s else 'MISSED'}]")
-
+    cols = [f"viewer/{k}" for k in rs]
+    print(f"{'':34s}{'headless':>16s}" + "".join(f"{c:>16s}" for c in cols) + f"{'no GUI':>16s}")
+    row = lambda name, h, vals, no="": print(f"{name:34s}{h:>16s}" + "".join(f"{v:>16s}" for v in vals) + f"{no:>16s}")  # noqa: E731
+    row("epochs / s", f"{h:.3f}", [f"{x['eps']:.3f}" for x in rs.values()], f"{wo:.3f}")
+    row("GUI frame median (ms)", "-", [f"{x['median']:.1f}" for x in rs.values()])
+    row("GUI frame p95 (ms)", "-", [f"{x['p95']:.1f}" for x in rs.values()])
+    row("throughput vs headless", "", [f"{100 * x['eps'] / h:.0f}%" for x in rs.values()], f"{100 * wo / h:.0f}%")
+    row("epoch time (ms)", f"{1e3 * epoch_s:.1f}", [f"{x['worker_step_ms']:.1f}" for x in rs.values()])
+    row("layer publishing / epoch (ms)", f"{1e3 * layer_s:.2f}", [f"{x['worker_layer_ms']:.2f}" for x in rs.values()])
+    row("  as % of an epoch", f"{100 * layer_s / epoch_s:.1f}%",
+        [f"{100 * x['worker_layer_ms'] / max(x['worker_step_ms'], 1e-9):.1f}%" for x in rs.values()])
+    row("GUI layer refresh (ms, main thr.)", "-", [f"{x['gui_layer_ms']:.2f}" for x in rs.values()])
+    print("(no GUI: session + thread worker only; viewer/process: the run in a spawned child process)")
+    for k, x in rs.items():
+        print(f"goal [{k}]: median <= 50 ms [{'ok' if x['median'] <= 50 else 'MISSED'}], throughput >= 80% "
+              f"[{'ok' if x['eps'] >= 0.8 * h else 'MISSED'}]")
+    print(f"goal: layers < 5% of an epoch [{'ok' if layer_s < 0.05 * epoch_s else 'MISSED'}]")
 
 if __name__ == "__main__":
     main()

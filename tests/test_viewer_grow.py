@@ -44,14 +44,16 @@ def _frames_until(ps, v, pred, timeout=120.0, fps=40.0):
 
 @pytest.mark.gui
 @pytest.mark.slow
-def test_grow_pause_resume_stop_scrub_branch(gl, sphere_case):
+@pytest.mark.parametrize("worker", ["thread", "process"])
+def test_grow_pause_resume_stop_scrub_branch(gl, sphere_case, worker):
     ps = gl
     from app.viewer import Viewer, ViewerOptions
 
     d = sphere_case
     ps.remove_everything()
     ps.set_window_size(1024, 900)
-    v = Viewer(d / "sphere.obj", d / "session", ViewerOptions(torch_threads=1, mesh_refresh_s=0.0, render_budget=1.0))
+    v = Viewer(d / "sphere.obj", d / "session", ViewerOptions(torch_threads=1, mesh_refresh_s=0.0, render_budget=1.0,
+                                                                  worker=worker))
     v.attach()
     try:
         _tick(ps, 2)
@@ -60,7 +62,9 @@ def test_grow_pause_resume_stop_scrub_branch(gl, sphere_case):
         assert v.selection.sum() == int(np.load(d / "sel.npy").sum())
         v.guidance_idx = v.guidance_kinds.index("target")
         v.target_text = str(d / "target.obj")
-        v.epochs = 30
+        # the child process runs ahead of the GUI by up to two queues of updates: a longer run
+        # makes sure Stop lands before the last epoch
+        v.epochs = 30 if worker == "thread" else 200
         v.adv["extra"] = FAST
         _tick(ps)
         _click_button(ps, v, "Grow")

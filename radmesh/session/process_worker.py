@@ -162,8 +162,29 @@ class _ChildQueue:
         return self.q.get_nowait()
 
 
+#: Seconds a live frame waits on a full queue after Stop before it is dropped (a GUI that still
+#: drains, at >= 2 frames a second, loses none; one that is gone delays Stop by a few of these).
+STOP_PATIENCE = 0.5
+
+
 class _ChildWorker(RunWorker):
     """The thread worker's loop, run on the child's main thread with mp events and queue."""
+
+    def _put(self, u: Update) -> None:
+        t0 = time.perf_counter()
+        while True:
+            try:
+                self.updates.put(u, timeout=0.05)
+                return
+            except queue.Full:
+                if not self._stop.is_set() or time.perf_counter() - t0 <= STOP_PATIENCE:
+                    continue
+                if u.kind == "epoch":
+                    return      # the parent is not draining: drop live frames, never block Stop
+                try:            # make room for the final message: drop the oldest live frame
+                    self.updates.get_nowait()
+                except queue.Empty:
+                    pass
 
     def __post_init__(self) -> None:
         self.hook: Any = None
@@ -379,12 +400,13 @@ class ProcessRunWorker:
 
     # ---- the receiver thread (parent) ------------------------------------------------------------
     def _forward(self, u: Update) -> None:
+        t0 = time.perf_counter()
         while True:
             try:
                 self.updates.put(u, timeout=0.05)
                 return
             except queue.Full:
-                if self._local_stop.is_set() and u.kind == "epoch":
+                if self._local_stop.is_set() and u.kind == "epoch" and time.perf_counter() - t0 > STOP_PATIENCE:
                     return      # stopping and nobody drains: drop live frames, never block Stop
                 if self._local_stop.is_set() or u.kind in _FINAL:
                     try:        # make room for the final message: drop the oldest live frame
