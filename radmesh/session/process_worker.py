@@ -45,7 +45,7 @@ import numpy as np
 
 from radmesh.errors import RunError
 from radmesh.run.types import Snapshot
-from radmesh.session.worker import AT_REMESH, EVERY_EPOCH, PERIODIC, RunWorker, Update
+from radmesh.session.worker import AT_REMESH, EVERY_EPOCH, PERIODIC, RunWorker, Update, _ConsumerSide
 
 _ALL = (*EVERY_EPOCH, *PERIODIC, *AT_REMESH)
 _FINAL = ("stopped", "done", "error")
@@ -241,7 +241,7 @@ def _child_main(make_run: Any, q: Any, go: Any, stop: Any, opts: dict) -> None:
 
 
 @dataclass
-class ProcessRunWorker:
+class ProcessRunWorker(_ConsumerSide):
     """Steps a run in a ``spawn``-ed child process (see the module docstring).
 
     Args:
@@ -374,29 +374,6 @@ class ProcessRunWorker:
     @property
     def pid(self) -> int | None:
         return None if self._proc is None else self._proc.pid
-
-    @property
-    def elapsed(self) -> float:
-        """Seconds since start, not counting pauses."""
-        if self._thread is None:
-            return 0.0
-        paused = self._paused_time + (time.perf_counter() - self._pause_start
-                                      if self._pause_start is not None else 0.0)
-        return time.perf_counter() - self._t0 - paused
-
-    def poll(self, max_items: int | None = None) -> list[Update]:
-        """Non-blocking: every update waiting in the queue (at most ``max_items``), oldest first."""
-        out: list[Update] = []
-        while max_items is None or len(out) < max_items:
-            try:
-                out.append(self.updates.get_nowait())
-            except queue.Empty:
-                break
-        return out
-
-    def join(self, timeout: float | None = None) -> None:
-        if self._thread is not None:
-            self._thread.join(timeout)
 
     # ---- the receiver thread (parent) ------------------------------------------------------------
     def _forward(self, u: Update) -> None:

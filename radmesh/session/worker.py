@@ -70,8 +70,37 @@ class Update:
     layer_seconds: float = 0.0
 
 
+class _ConsumerSide:
+    """What the GUI thread calls on either worker (thread or process): elapsed time, polling and
+    joining. Subclasses set ``updates`` (a queue), ``_thread``, ``_t0``, ``_paused_time`` and
+    ``_pause_start``."""
+
+    @property
+    def elapsed(self) -> float:
+        """Seconds since start, not counting pauses."""
+        if self._thread is None:
+            return 0.0
+        paused = self._paused_time + (time.perf_counter() - self._pause_start
+                                      if self._pause_start is not None else 0.0)
+        return time.perf_counter() - self._t0 - paused
+
+    def poll(self, max_items: int | None = None) -> list[Update]:
+        """Non-blocking: every update waiting in the queue (at most ``max_items``), oldest first."""
+        out: list[Update] = []
+        while max_items is None or len(out) < max_items:
+            try:
+                out.append(self.updates.get_nowait())
+            except queue.Empty:
+                break
+        return out
+
+    def join(self, timeout: float | None = None) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+
 @dataclass
-class RunWorker:
+class RunWorker(_ConsumerSide):
     """Steps a run in a daemon thread.
 
     Args:
@@ -170,29 +199,6 @@ class RunWorker:
     @property
     def alive(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
-
-    @property
-    def elapsed(self) -> float:
-        """Seconds since start, not counting pauses."""
-        if self._thread is None:
-            return 0.0
-        paused = self._paused_time + (time.perf_counter() - self._pause_start
-                                      if self._pause_start is not None else 0.0)
-        return time.perf_counter() - self._t0 - paused
-
-    def poll(self, max_items: int | None = None) -> list[Update]:
-        """Non-blocking: every update waiting in the queue (at most ``max_items``), oldest first."""
-        out: list[Update] = []
-        while max_items is None or len(out) < max_items:
-            try:
-                out.append(self.updates.get_nowait())
-            except queue.Empty:
-                break
-        return out
-
-    def join(self, timeout: float | None = None) -> None:
-        if self._thread is not None:
-            self._thread.join(timeout)
 
     # ---- the thread ---------------------------------------------------------------------------
     def _put(self, u: Update) -> None:
