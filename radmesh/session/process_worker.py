@@ -319,23 +319,6 @@ class ProcessRunWorker(_ConsumerSide):
         self._thread.start()
         return self
 
-    def pause(self) -> None:
-        """Stop stepping after the current epoch (the child stays alive)."""
-        if self.alive and self._go.is_set():
-            self._go.clear()
-            self._pause_start = time.perf_counter()
-            if self.state == "running":
-                self.state = "paused"
-
-    def resume(self) -> None:
-        if not self._go.is_set():
-            if self._pause_start is not None:
-                self._paused_time += time.perf_counter() - self._pause_start
-                self._pause_start = None
-            self._go.set()
-            if self.state == "paused":
-                self.state = "running"
-
     def stop(self, wait: bool = True, timeout: float | None = 120.0) -> None:
         """Ask the run to stop after the current epoch and save a checkpoint (in the child).
 

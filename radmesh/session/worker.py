@@ -71,9 +71,27 @@ class Update:
 
 
 class _ConsumerSide:
-    """What the GUI thread calls on either worker (thread or process): elapsed time, polling and
-    joining. Subclasses set ``updates`` (a queue), ``_thread``, ``_t0``, ``_paused_time`` and
-    ``_pause_start``."""
+    """What the GUI thread calls on either worker (thread or process): pause/resume, elapsed time,
+    polling and joining. Subclasses set ``updates`` (a queue), ``_go`` (a threading or
+    multiprocessing Event: set = stepping), ``state``, ``alive``, ``_thread``, ``_t0``,
+    ``_paused_time`` and ``_pause_start``."""
+
+    def pause(self) -> None:
+        """Stop stepping after the current epoch (the thread or child process stays alive)."""
+        if self.alive and self._go.is_set():
+            self._go.clear()
+            self._pause_start = time.perf_counter()
+            if self.state == "running":
+                self.state = "paused"
+
+    def resume(self) -> None:
+        if not self._go.is_set():
+            if self._pause_start is not None:
+                self._paused_time += time.perf_counter() - self._pause_start
+                self._pause_start = None
+            self._go.set()
+            if self.state == "paused":
+                self.state = "running"
 
     @property
     def elapsed(self) -> float:
@@ -160,23 +178,6 @@ class RunWorker(_ConsumerSide):
         self._thread = threading.Thread(target=self._main, name="radmesh-run", daemon=True)
         self._thread.start()
         return self
-
-    def pause(self) -> None:
-        """Stop stepping after the current epoch (the thread stays alive)."""
-        if self.alive and self._go.is_set():
-            self._go.clear()
-            self._pause_start = time.perf_counter()
-            if self.state == "running":
-                self.state = "paused"
-
-    def resume(self) -> None:
-        if not self._go.is_set():
-            if self._pause_start is not None:
-                self._paused_time += time.perf_counter() - self._pause_start
-                self._pause_start = None
-            self._go.set()
-            if self.state == "paused":
-                self.state = "running"
 
     def stop(self, wait: bool = True, timeout: float | None = 120.0) -> None:
         """Ask the run to stop after the current epoch, save a checkpoint and end the thread.
