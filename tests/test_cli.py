@@ -11,6 +11,7 @@ import pytest
 import trimesh
 
 from radmesh.cli import main
+from tests.shapes import bump_cap
 
 
 @pytest.fixture(scope="module")
@@ -19,8 +20,7 @@ def problem(tmp_path_factory):
     s = trimesh.creation.icosphere(subdivisions=3)
     V, F = np.asarray(s.vertices), np.asarray(s.faces)
     trimesh.Trimesh(V, F, process=False).export(d / "sphere.obj")
-    dist = np.linalg.norm(V - [0, 1, 0], axis=1)
-    T = V * (1 + 0.4 * np.exp(-(dist / 0.45) ** 2))[:, None]
+    T = bump_cap(V)
     trimesh.Trimesh(T, F, process=False).export(d / "target.obj")
     np.save(d / "sel.npy", V[:, 1] > 0.55)
     (d / "sel.txt").write_text("# cap vertices\n" + " ".join(map(str, np.flatnonzero(V[:, 1] > 0.55))))

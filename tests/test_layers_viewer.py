@@ -16,6 +16,7 @@ from radmesh.run import load_snapshot
 from radmesh.run.layers import ALL_LAYERS, COSTLY, FACE_LAYERS
 from tests.test_texture import make_textured_sphere
 from tests.test_viewer import _tick, gl  # noqa: F401 - the GL fixture
+from tests.shapes import bump_cap
 
 FAST = ("render.resolution=40; render.views=2; device=cpu; remesh.every=3; remesh.init_iterations=2; "
         "optim.lr=0.01; seed=5")
@@ -33,8 +34,7 @@ def case(tmp_path_factory):
               texture_path=m.texture_path)
     (d / "big.mtl").write_text("newmtl material0\nKd 1 1 1\nmap_Kd sphere.png\n")
     V = m.vertices
-    dist = np.linalg.norm(V - [0, 1, 0], axis=1)
-    T = V * (1 + 0.4 * np.exp(-(dist / 0.45) ** 2))[:, None]
+    T = bump_cap(V)
     trimesh.Trimesh(T * SCALE + OFFSET, m.faces, process=False).export(d / "target.obj")
     return d, V[:, 1] > 0.55
 

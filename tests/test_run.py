@@ -14,16 +14,12 @@ from radmesh.errors import RunError, SelectionError
 from radmesh.guidance import make_guidance
 from radmesh.mesh import face_quality
 from radmesh.run import Run, load_snapshot
+from tests.shapes import bump_cap
 
 
 def _sphere(sub: int = 3) -> tuple[np.ndarray, np.ndarray]:
     s = trimesh.creation.icosphere(subdivisions=sub, radius=1.0)
     return np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
-
-
-def _bumped(V: np.ndarray, height: float = 0.45, width: float = 0.45) -> np.ndarray:
-    d = np.linalg.norm(V - np.array([0.0, 1.0, 0.0]), axis=1)
-    return V * (1.0 + height * np.exp(-(d / width) ** 2))[:, None]
 
 
 def _chamfer(A: np.ndarray, FA: np.ndarray, B: np.ndarray, FB: np.ndarray, n: int = 4000) -> float:
@@ -49,7 +45,7 @@ def _config(epochs: int, every: int, **over: object) -> RunConfig:
 @pytest.fixture(scope="module")
 def cap_problem(tmp_path_factory):
     V, F = _sphere(3)
-    T = _bumped(V)
+    T = bump_cap(V, height=0.45)
     d = tmp_path_factory.mktemp("target")
     target = d / "target.obj"
     # The run normalizes the sphere by its AABB (extent 2): a unit sphere is already normalized,

@@ -16,6 +16,7 @@ from radmesh.errors import RunError
 from radmesh.mesh import Mesh
 from radmesh.run import load_snapshot
 from radmesh.session import ProcessRunWorker, RunMirror, Session
+from tests.shapes import bump_cap
 
 FAST = ["render.resolution=40", "render.views=2", "device=cpu", "remesh.every=3",
         "remesh.init_iterations=2", "optim.lr=0.01", "seed=2"]
@@ -63,8 +64,7 @@ def problem(tmp_path_factory):
     d = tmp_path_factory.mktemp("psess")
     s = trimesh.creation.icosphere(subdivisions=3)
     V, F = np.asarray(s.vertices), np.asarray(s.faces, dtype=np.int64)
-    dist = np.linalg.norm(V - [0, 1, 0], axis=1)
-    T = V * (1 + 0.4 * np.exp(-(dist / 0.45) ** 2))[:, None]
+    T = bump_cap(V)
     trimesh.Trimesh(T * SCALE + OFFSET, F, process=False).export(d / "target.obj")
     return d, Mesh(V * SCALE + OFFSET, F), V[:, 1] > 0.55
 

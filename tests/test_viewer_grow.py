@@ -12,6 +12,7 @@ import trimesh
 
 from radmesh.run import load_snapshot
 from tests.test_viewer import H, _click_button, _tick, gl  # noqa: F401 - the GL fixture
+from tests.shapes import bump_cap
 
 FAST = ("render.resolution=96; render.views=4; device=cpu; remesh.every=10; remesh.init_iterations=2; "
         "optim.lr=0.01; seed=4")
@@ -22,8 +23,7 @@ def sphere_case(tmp_path):
     s = trimesh.creation.icosphere(subdivisions=3)
     V, F = np.asarray(s.vertices), np.asarray(s.faces)
     trimesh.Trimesh(V, F, process=False).export(tmp_path / "sphere.obj")
-    dist = np.linalg.norm(V - [0, 1, 0], axis=1)
-    T = V * (1 + 0.4 * np.exp(-(dist / 0.45) ** 2))[:, None]
+    T = bump_cap(V)
     trimesh.Trimesh(T, F, process=False).export(tmp_path / "target.obj")
     np.save(tmp_path / "sel.npy", V[:, 1] > 0.55)
     return tmp_path
