@@ -108,6 +108,7 @@ class Run:
         else:
             Vn, self.normalization = V, normalization
         self.original_vertices, self.original_faces, self.original_selection = Vn, F, sel
+        self._attach_guidance()  # once per run: the guidance maps its reference into this frame
         self.local = not bool(sel.all())
         self.avglen = float(mean_edge_length(Vn, F))
 
@@ -187,7 +188,6 @@ class Run:
 
         self._topology = topology_hash(self.faces)  # silhouette edges, rebuilt with every new base mesh
         self._current = self.base_vertices.copy()
-        self._attach_guidance()
 
     def _new_adam(self, exp_avg: torch.Tensor | None, exp_avg_sq: torch.Tensor | None, step: int) -> Adam:
         oc = self.config.optim
@@ -557,6 +557,7 @@ class Run:
         self._setup(config, guidance, dir)
         misc = json.loads(state["radmesh_misc"])
         self.normalization = Normalization.from_dict(json.loads(state["radmesh_normalization"]))
+        self._attach_guidance()
         self.source_path = misc.get("source_path")
         self.original_vertices = np.asarray(state["original_verts"], dtype=np.float64)
         self.original_faces = np.asarray(state["original_faces"], dtype=np.int64)
