@@ -30,12 +30,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="polyscope backend (egl: off-screen, for scripted screenshots)")
     p.add_argument("--frames", type=int, default=None, help="quit after N frames")
     p.add_argument("--screenshot", default=None, help="write a screenshot (UI included) before quitting")
-    p.add_argument("--fps", type=float, default=30.0, help="frame-rate cap while idle (default 30)")
-    p.add_argument("--fps-running", type=float, default=10.0,
-                   help="frame-rate cap while a run is stepping (default 10: polyscope holds the GIL while it draws)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame-rate cap while no run steps (default 30)")
+    p.add_argument("--fps-running", type=float, default=30.0,
+                   help="frame-rate cap while a run steps and you interact (default 30)")
+    p.add_argument("--frame-budget", type=float, default=0.07,
+                   help="while a run steps and you don't interact, draw frames for at most this fraction of the "
+                        "time (default 0.07: polyscope holds the GIL while it draws; software GL ends up 3-5 fps)")
     p.add_argument("--window", default="960x600", help="window size WxH (default 960x600; software GL is fill-bound)")
-    p.add_argument("--refresh-ms", type=float, default=500.0,
-                   help="while a run streams, update the shown mesh at most every this many ms (default 500)")
+    p.add_argument("--refresh-ms", type=float, default=0.0,
+                   help="while a run streams, update the shown mesh at most every this many ms (default 0: every "
+                        "epoch, or as often as re-drawing within 4%% of the time allows)")
     p.add_argument("--worker", default=None, choices=["thread", "process"],
                    help="where the optimizer runs: a thread, or a spawned process (immune to the GUI holding the GIL); "
                         "default: the viewer's")
@@ -80,9 +84,13 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         print(f"radmesh-viewer: --window must look like 960x600, got {a.window!r}", file=sys.stderr)
         return 2
-    viewer = Viewer(Path(a.mesh) if a.mesh else None, a.session,
-                    ViewerOptions(fps=a.fps, fps_running=a.fps_running, mesh_refresh_s=a.refresh_ms / 1e3,
-                                  **({"worker": a.worker} if a.worker else {})))
+    try:
+        opts = ViewerOptions(fps=a.fps, fps_running=a.fps_running, frame_budget=a.frame_budget,
+                             mesh_refresh_s=a.refresh_ms / 1e3, **({"worker": a.worker} if a.worker else {}))
+    except ValueError as e:
+        print(f"radmesh-viewer: {e}", file=sys.stderr)
+        return 2
+    viewer = Viewer(Path(a.mesh) if a.mesh else None, a.session, opts)
     viewer.attach()
     try:
         viewer.loop(max_frames=a.frames)

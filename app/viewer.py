@@ -8,6 +8,7 @@ frame. The loop paces itself with ``time.sleep`` because polyscope never release
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,6 +18,7 @@ import numpy as np
 
 from app.camera import CameraView
 from app.lasso import LassoTool, lasso_select
+from app.render_threads import lower_render_thread_priority
 from app.selection_ops import grow_geodesic, grow_rings, load_selection, save_selection
 from radmesh.errors import RadmeshError
 from radmesh.run.layers import FACE_LAYERS as _FACE_LAYERS
@@ -37,32 +39,64 @@ PANEL_W = 380
 
 @dataclass
 class ViewerOptions:
-    """Viewer settings. ``fps``: GUI frame-rate cap while idle; ``fps_running`` while a run is
-    stepping (lower leaves CPU to the optimizer); ``torch_threads``: threads for the worker;
-    ``costly_layers_every``: the worker publishes the periodic layers (scale, rotation angle,
-    face quality) every this many epochs (cheap ones every epoch); ``mesh_refresh_s``: while a
-    run streams, update the shown mesh and layers at most every this many seconds;
-    ``render_budget``: and also no more often than keeps re-rendering (measured; polyscope holds
-    the GIL while it renders, which stalls the optimizer thread) under this fraction of the wall
-    time. The newest state is always the one shown, and the end of a run is shown at once.
-    ``worker``: ``"thread"`` steps the run in a thread of the viewer's process; ``"process"`` in a
-    spawned child process (polyscope holds the GIL for every frame, which starves a thread; a
-    process only competes for CPU). ``stop_timeout``: seconds closing the viewer waits for a
-    running edit to stop and save before a process worker is terminated."""
+    """Viewer settings.
+
+    Frame pacing (polyscope holds the GIL, and software GL a core, for every frame it draws):
+    ``fps`` caps the frame rate while no run steps. While one steps, ``fps_running`` caps it when
+    the user interacts (mouse, wheel, keys or an active widget within the last ``interact_s``
+    seconds); otherwise frames are spaced so drawing them takes at most ``frame_budget`` of the
+    wall time (the draw cost of a still frame is measured by :meth:`Viewer.tick`), but never fewer
+    than ``min_fps_running`` a second. On a GPU that is ``fps_running``; under llvmpipe 3-5 fps.
+
+    Live mesh: while a run streams, the shown mesh and layers are updated every epoch unless
+    re-drawing the changed scene (measured: ``Viewer.change_cost``) would take more than
+    ``render_budget`` of the wall time; then as often as that allows, and never more often than
+    every ``mesh_refresh_s`` seconds (0: no floor). The newest state is always the one shown, and
+    the end of a run is shown at once. ``ground_shadow``: polyscope's ground shadow while idle; it
+    is suspended while a run streams (its shadow map is recomputed at every geometry change, which
+    doubles the cost of an update under software GL). ``render_thread_nice``: under software GL
+    (Mesa llvmpipe) the rasterizer threads get this nice value, so drawing yields the CPU to the
+    optimizer (0: leave them; a GPU has no such threads). ``switch_interval``: the interpreter's
+    thread switch interval while the viewer is attached (``sys.setswitchinterval``; Python's
+    default is 5 ms). Each time the GUI's frame callback and the worker thread hand the GIL back
+    and forth, the waiting side waits up to this long; 1 ms keeps frames short (restored by
+    :meth:`Viewer.close`).
+
+    ``torch_threads``: threads for the worker; ``costly_layers_every``: the worker publishes the
+    periodic layers (scale, rotation angle, face quality) every this many epochs (cheap ones every
+    epoch). ``queue_size``: bound of the worker's update queue (the GUI drains it every frame and
+    shows only the newest state; at 3 fps and 15 epochs/s a small queue would make the run wait).
+    ``worker``: ``"thread"`` steps the run in a thread of the viewer's process;
+    ``"process"`` in a spawned child process (immune to the GIL, competes only for CPU).
+    ``stop_timeout``: seconds closing the viewer waits for a running edit to stop and save before
+    a process worker is terminated."""
 
     fps: float = 30.0
-    fps_running: float = 10.0
+    fps_running: float = 30.0
+    frame_budget: float = 0.07
+    min_fps_running: float = 3.0
+    interact_s: float = 1.0
     torch_threads: int | None = 1
     costly_layers_every: int = 5
-    mesh_refresh_s: float = 0.5
-    render_budget: float = 0.15
+    mesh_refresh_s: float = 0.0
+    render_budget: float = 0.04
+    ground_shadow: bool = True
+    render_thread_nice: int = 10
+    switch_interval: float = 0.001
+    queue_size: int = 16
     worker: str = "thread"
     stop_timeout: float = 60.0
     default_mesh: Path = field(default_factory=lambda: Path(__file__).resolve().parent.parent / "assets" / "spot.obj")
 
     def __post_init__(self) -> None:
-        if self.fps <= 0 or self.fps_running <= 0:
-            raise ValueError("fps and fps_running must be positive")
+        if self.fps <= 0 or self.fps_running <= 0 or self.min_fps_running <= 0:
+            raise ValueError("fps, fps_running and min_fps_running must be positive")
+        if self.min_fps_running > self.fps_running:
+            raise ValueError("min_fps_running must not exceed fps_running")
+        if not 0 < self.frame_budget <= 1:
+            raise ValueError("frame_budget must be in (0, 1]")
+        if self.interact_s < 0:
+            raise ValueError("interact_s must be >= 0")
         if self.costly_layers_every < 1:
             raise ValueError("costly_layers_every must be >= 1")
         if self.mesh_refresh_s < 0:
@@ -73,6 +107,12 @@ class ViewerOptions:
             raise ValueError(f"worker must be 'thread' or 'process', got {self.worker!r}")
         if self.stop_timeout <= 0:
             raise ValueError("stop_timeout must be positive")
+        if self.queue_size < 1:
+            raise ValueError("queue_size must be >= 1")
+        if not 0 < self.switch_interval <= 0.1:
+            raise ValueError("switch_interval must be in (0, 0.1] seconds")
+        if not 0 <= self.render_thread_nice <= 19:
+            raise ValueError("render_thread_nice must be in 0..19")
 
 
 class Viewer:
@@ -158,9 +198,14 @@ class Viewer:
         self._scene_t = 0.0                   # when the scene last changed from a stream
         self._scene_changed = False           # this frame changed the scene
         self._last_changed = False
-        self._t_cb: float | None = None
-        self._still_dt: list[float] = []      # frame intervals without scene changes
+        self.tick_times: list[float] = []     # seconds of the latest ticks (frame_tick, GIL held)
+        self._still_ticks: list[float] = []   # ... of those that changed nothing in the scene
+        self.still_cost = 0.0                 # measured seconds of a still frame (median)
         self.change_cost = 0.0                # measured extra seconds of a frame that re-renders
+        self._input_t = -1e9                  # when the user last gave input
+        self._streaming = False               # a run streams (ground shadow suspended)
+        self.reniced: list[int] = []          # software-GL threads whose priority was lowered
+        self._old_switch: float | None = None  # sys.getswitchinterval() before attach
         self._load_guidance_list()
         self._open_initial(mesh_path, session_dir)
 
@@ -521,6 +566,7 @@ class Viewer:
                                          overrides=self.overrides())
             self.worker = self.session.start(node.id, guidance_factory=guidance_factory,
                                              torch_threads=self.opt.torch_threads,
+                                             queue_size=self.opt.queue_size,
                                              costly_layers_every=self.opt.costly_layers_every,
                                              worker=self.opt.worker)
         except RadmeshError as e:
@@ -537,6 +583,7 @@ class Viewer:
         assert self.session is not None
         try:
             self.worker = self.session.resume(self.node_id, torch_threads=self.opt.torch_threads,
+                                              queue_size=self.opt.queue_size,
                                               costly_layers_every=self.opt.costly_layers_every,
                                               worker=self.opt.worker)
         except RadmeshError as e:
@@ -657,30 +704,43 @@ class Viewer:
         import polyscope.imgui as psim
 
         t0 = time.perf_counter()
-        self._measure_change_cost(t0)
         self.frames += 1
         self.drain()
         if not self.in_screenshot:
             self._show_renders()
+            self._note_input(psim)
             self._handle_mouse(psim)
         self._panel(psim)
         self.frame_times.append(time.perf_counter() - t0)
         self.frame_times = self.frame_times[-600:]
         self._last_changed, self._scene_changed = self._scene_changed, False
 
-    def _measure_change_cost(self, now: float) -> None:
-        """Callback-to-callback intervals: frames after a scene change minus the median of still
-        frames estimate what a re-render costs (held GIL included)."""
-        if self.in_screenshot:
-            return
-        if self._t_cb is not None:
-            dt = now - self._t_cb
-            if self._last_changed:
-                still = float(np.median(self._still_dt)) if self._still_dt else 0.0
-                self.change_cost = 0.5 * self.change_cost + 0.5 * max(0.0, dt - still)
-            else:
-                self._still_dt = (self._still_dt + [dt])[-30:]
-        self._t_cb = now
+    def _note_input(self, psim: Any) -> None:
+        """Remember when the user last moved or pressed anything (frames run at full rate then)."""
+        io = psim.GetIO()
+        moved = psim.IsMousePosValid() and any(abs(float(d)) > 0.0 for d in io.MouseDelta)
+        if (moved or psim.IsAnyMouseDown() or io.MouseWheel != 0.0 or io.MouseWheelH != 0.0
+                or psim.IsAnyItemActive() or io.KeyCtrl or io.KeyShift or io.KeyAlt):
+            self._input_t = time.perf_counter()
+
+    @property
+    def interacting(self) -> bool:
+        """The user gave input within the last ``interact_s`` seconds."""
+        return time.perf_counter() - self._input_t < self.opt.interact_s
+
+    @property
+    def stepping(self) -> bool:
+        """A run is stepping (alive and not paused)."""
+        return self.worker is not None and self.worker.alive and not self.worker.paused
+
+    def frame_period(self) -> float:
+        """Seconds from one frame's start to the next (see :class:`ViewerOptions`)."""
+        o = self.opt
+        if not self.stepping:
+            return 1.0 / o.fps
+        if self.interacting:
+            return 1.0 / o.fps_running
+        return min(1.0 / o.min_fps_running, max(1.0 / o.fps_running, self.still_cost / o.frame_budget))
 
     def _handle_mouse(self, psim: Any) -> None:
         io = psim.GetIO()
@@ -968,31 +1028,66 @@ class Viewer:
         import polyscope as ps
 
         ps.set_user_callback(self.frame)
+        self.reniced = lower_render_thread_priority(self.opt.render_thread_nice)
+        if self._old_switch is None:
+            self._old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(self.opt.switch_interval)
+        self._streaming = False
+        ps.set_ground_plane_mode("shadow_only" if self.opt.ground_shadow else "none")
         ps.set_files_dropped_callback(self._dropped)
 
     def _dropped(self, paths: list[str]) -> None:
         if paths:
             self.open_mesh(paths[0])
 
-    def tick(self) -> None:
-        """One frame (main thread)."""
+    def tick(self) -> float:
+        """One frame (main thread). Measures it: the median still frame gives ``still_cost``, a
+        frame that changed the scene, minus that, updates ``change_cost``. Returns its seconds."""
         import polyscope as ps
 
+        self._set_streaming(self.worker is not None and self.worker.alive)
+        t0 = time.perf_counter()
         ps.frame_tick()
+        dt = time.perf_counter() - t0
+        if len(self.tick_times) == 1:           # render threads some drivers start at the first draw
+            self.reniced += lower_render_thread_priority(self.opt.render_thread_nice)
+        self.tick_times = (self.tick_times + [dt])[-600:]
+        if not self.in_screenshot:
+            if self._last_changed:
+                self.change_cost = 0.5 * self.change_cost + 0.5 * max(0.0, dt - self.still_cost)
+            else:
+                self._still_ticks = (self._still_ticks + [dt])[-30:]
+                self.still_cost = float(np.median(self._still_ticks))
+        return dt
 
-    def loop(self, max_frames: int | None = None) -> None:
-        """Run until the window closes: frame_tick + a Python sleep to the frame budget."""
+    def _set_streaming(self, on: bool) -> None:
+        """Suspend the ground shadow while a run streams (see ``ViewerOptions.ground_shadow``)."""
+        import polyscope as ps
+
+        if on == self._streaming:
+            return
+        self._streaming = on
+        ps.set_ground_plane_mode("shadow_only" if self.opt.ground_shadow and not on else "none")
+
+    def loop(self, max_frames: int | None = None, until: Any = None) -> int:
+        """Run frames until the window closes, ``max_frames`` were drawn or ``until()`` is true,
+        sleeping (in Python: polyscope never releases the GIL) to :meth:`frame_period`.
+        Stops a running edit when the window closes. Returns the number of frames."""
         import polyscope as ps
 
         k = 0
-        while not ps.window_requests_close() and (max_frames is None or k < max_frames):
+        while (not ps.window_requests_close() and (max_frames is None or k < max_frames)
+               and (until is None or not until())):
             t0 = time.perf_counter()
             self.tick()
             k += 1
-            running = self.worker is not None and self.worker.alive and not self.worker.paused
-            budget = 1.0 / (self.opt.fps_running if running else self.opt.fps)
-            time.sleep(max(0.002, budget - (time.perf_counter() - t0)))
-        self._stop_worker()
+            time.sleep(max(0.002, self.frame_period() - (time.perf_counter() - t0)))
+        if until is None or ps.window_requests_close():
+            self._stop_worker()
+        return k
 
     def close(self) -> None:
         self._stop_worker()
+        if self._old_switch is not None:
+            sys.setswitchinterval(self._old_switch)
+            self._old_switch = None

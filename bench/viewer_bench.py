@@ -1,7 +1,8 @@
 """Viewer benchmark: GUI frame time and optimizer throughput while a target-guidance run grows
 live on Spot (~23k faces), against the same run stepped headless, in one process.
 
-    python bench/viewer_bench.py [--epochs 8] [--backend xvfb|egl] [--fps 20] [--window 1280x800]
+    python bench/viewer_bench.py [--epochs 80] [--repeats 2] [--backend xvfb|egl] [--window 960x600]
+                                 [--fps-running 30] [--frame-budget 0.07] [--render-budget 0.04]
                                  [--mesh-refresh-ms 0] [--layer face_quality] [--costly-every 5]
                                  [--workers thread,process]
 
@@ -109,8 +110,10 @@ def worker_only(epochs: int, threads: int, costly_every: int) -> float:
     return (ep - ep_first) / max(t_last - t_first, 1e-9)
 
 
-def gui(epochs: int, backend: str, fps: float, threads: int, window: tuple[int, int], refresh_ms: float,
-        layer: str, costly_every: int, render_budget: float, worker: str = "thread") -> dict:
+def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer: str, costly_every: int,
+        worker: str = "thread", **opts: float) -> dict:
+    """The same run grown from the viewer's controls, paced by the viewer's own loop
+    (:meth:`Viewer.loop`, ``ViewerOptions`` defaults unless ``opts`` override them)."""
     import polyscope as ps
 
     from app.main import init_polyscope
@@ -119,8 +122,7 @@ def gui(epochs: int, backend: str, fps: float, threads: int, window: tuple[int, 
     init_polyscope("glfw" if backend == "xvfb" else "egl")
     ps.set_window_size(*window)
     v = Viewer(REPO / "assets/spot.obj", Path(tempfile.mkdtemp()) / "s",
-               ViewerOptions(fps=fps, fps_running=fps, torch_threads=threads, mesh_refresh_s=refresh_ms / 1e3,
-                             costly_layers_every=costly_every, render_budget=render_budget, worker=worker))
+               ViewerOptions(torch_threads=threads, costly_layers_every=costly_every, worker=worker, **opts))
     v.attach()
     v.set_selection(np.load(REPO / "assets/spot_back_selection.npy"))
     v.guidance_idx = v.guidance_kinds.index("target")
@@ -130,24 +132,29 @@ def gui(epochs: int, backend: str, fps: float, threads: int, window: tuple[int, 
     assert v.start_grow(), v.errors
     if layer != "none":
         v.show_layer(layer)
-    times, t_first, t_last, ep_first = [], None, None, 0
-    while v.worker.alive or not v.worker.updates.empty():
-        t0 = time.perf_counter()
-        ps.frame_tick()
-        dt = time.perf_counter() - t0
+    clock = {"t_first": None, "t_last": None, "ep_first": 0, "ep_seen": 0, "frame0": 0}
+
+    def finished() -> bool:
         if v.epoch >= 1:
-            times.append(dt)
-            if t_first is None:
-                t_first, ep_first = time.perf_counter(), v.epoch
-            t_last = time.perf_counter()
-        time.sleep(max(0.002, 1.0 / fps - dt))
-    eps = (v.epoch - ep_first) / max(t_last - t_first, 1e-9)
+            if clock["t_first"] is None:
+                clock.update(t_first=time.perf_counter(), ep_first=v.epoch, frame0=len(v.tick_times))
+            if v.epoch != clock["ep_seen"]:   # the last epoch's arrival ends the clock (not run.finish())
+                clock.update(t_last=time.perf_counter(), ep_seen=v.epoch)
+        return not (v.worker.alive or not v.worker.updates.empty())
+
+    v.loop(until=finished)
+    times = v.tick_times[clock["frame0"]:]
+    eps = (clock["ep_seen"] - clock["ep_first"]) / max(clock["t_last"] - clock["t_first"], 1e-9)
     w = v.worker
     out = {"median": float(np.median(times) * 1e3), "p95": float(np.percentile(times, 95) * 1e3), "eps": eps,
+           "fps": len(times) / max(clock["t_last"] - clock["t_first"], 1e-9),
            "faces": len(v.F), "worker_layer_ms": 1e3 * w.layer_seconds / max(w.epochs_stepped, 1),
            "worker_step_ms": 1e3 * w.step_seconds / max(w.epochs_stepped, 1),
+           "worker_put_ms": 1e3 * getattr(w, "put_seconds", float("nan")) / max(w.epochs_stepped, 1),
+           "worker_snap_ms": 1e3 * getattr(w, "snapshot_seconds", float("nan")) / max(w.epochs_stepped, 1),
            "gui_layer_ms": 1e3 * v.layer_refresh_seconds / max(v.n_layer_refreshes, 1),
-           "gui_layer_refreshes": v.n_layer_refreshes, "frames": len(times)}
+           "gui_layer_refreshes": v.n_layer_refreshes, "updates": v.n_updates + v.n_registrations,
+           "still_ms": 1e3 * v.still_cost, "reniced": len(v.reniced), "change_ms": 1e3 * v.change_cost, "frames": len(times)}
     v.close()
     ps.shutdown()
     return out
@@ -155,50 +162,79 @@ def gui(epochs: int, backend: str, fps: float, threads: int, window: tuple[int, 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--epochs", type=int, default=8)
+    ap.add_argument("--epochs", type=int, default=80)
+    ap.add_argument("--repeats", type=int, default=2,
+                    help="alternate headless and viewer runs this many times; the table gives medians")
     ap.add_argument("--backend", choices=["xvfb", "egl"], default="xvfb")
-    ap.add_argument("--fps", type=float, default=10.0, help="GUI cap while running (the viewer's default)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--window", default="960x600", help="GUI window WxH (the viewer's default)")
-    ap.add_argument("--mesh-refresh-ms", type=float, default=500.0,
-                    help="update the shown mesh at most every this many ms (the viewer's default; 0: every epoch)")
-    ap.add_argument("--render-budget", type=float, default=0.15,
-                    help="ViewerOptions.render_budget (1: no adaptive throttling)")
+    ap.add_argument("--fps-running", type=float, default=None, help="ViewerOptions.fps_running (default: the viewer's)")
+    ap.add_argument("--frame-budget", type=float, default=None, help="ViewerOptions.frame_budget")
+    ap.add_argument("--mesh-refresh-ms", type=float, default=None, help="ViewerOptions.mesh_refresh_s, in ms")
+    ap.add_argument("--render-budget", type=float, default=None, help="ViewerOptions.render_budget")
     ap.add_argument("--layer", default="face_quality", help="layer shown while growing ('none': selection colours)")
     ap.add_argument("--costly-every", type=int, default=5, help="publish the COSTLY layers every k epochs")
     ap.add_argument("--workers", default="thread,process", help="viewer worker kinds to measure (comma list)")
     a = ap.parse_args()
     win = tuple(int(x) for x in a.window.lower().split("x"))
-    xv = _xvfb() if a.backend == "xvfb" else None
-    try:
+    opts = {k: v for k, v in {"fps_running": a.fps_running, "frame_budget": a.frame_budget,
+                               "render_budget": a.render_budget,
+                               "mesh_refresh_s": None if a.mesh_refresh_ms is None else a.mesh_refresh_ms / 1e3}.items()
+            if v is not None}
+    kinds = a.workers.split(",")
+    hs, wos, rss = [], [], {k: [] for k in kinds}
+    for _ in range(a.repeats):       # interleaved: a shared machine's drift hits every column alike
         h, layer_s, epoch_s, nf_h = headless(a.epochs, a.threads, a.costly_every)
-        wo = worker_only(a.epochs, a.threads, a.costly_every)
-        rs = {k: gui(a.epochs, a.backend, a.fps, a.threads, win, a.mesh_refresh_ms, a.layer, a.costly_every,
-                     a.render_budget, worker=k) for k in a.workers.split(",")}
-    finally:
-        if xv is not None:
-            xv[0].kill()
+        hs.append(h)
+        for k in kinds:
+            # a fresh X server per window (one Xvfb refused connections after a few init/shutdowns)
+            xv = _xvfb() if a.backend == "xvfb" else None
+            try:
+                rss[k].append(gui(a.epochs, a.backend, a.threads, win, a.layer, a.costly_every, worker=k, **opts))
+            finally:
+                if xv is not None:
+                    xv[0].terminate()
+                    xv[0].wait(10)
+                    os.close(xv[1])
+        wos.append(worker_only(a.epochs, a.threads, a.costly_every))
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    h, wo = med(hs), med(wos)
+    rs = {k: {key: med([r[key] for r in runs]) for key in runs[0]} for k, runs in rss.items()}
+    from app.viewer import ViewerOptions
+
+    o = ViewerOptions(**opts)
     r = next(iter(rs.values()))
-    print(f"\nviewer bench: Spot ({r['faces']} faces at the end), target guidance, {a.epochs} epochs, "
-          f"backend {a.backend}, window {win[0]}x{win[1]}, GUI cap {a.fps:g} fps, mesh refresh "
-          f"{a.mesh_refresh_ms:g} ms, render budget {a.render_budget:g}, layer shown {a.layer}, torch threads {a.threads}")
+    print(f"\nviewer bench: Spot ({r['faces']:.0f} faces at the end), target guidance, {a.epochs} epochs, "
+          f"median of {a.repeats} interleaved repeats, backend {a.backend}, window {win[0]}x{win[1]}, fps_running "
+          f"{o.fps_running:g}, frame_budget {o.frame_budget:g}, render_budget {o.render_budget:g}, mesh_refresh "
+          f"{1e3 * o.mesh_refresh_s:g} ms, layer shown {a.layer}, torch threads {a.threads}")
     cols = [f"viewer/{k}" for k in rs]
     print(f"{'':34s}{'headless':>16s}" + "".join(f"{c:>16s}" for c in cols) + f"{'no GUI':>16s}")
     row = lambda name, h, vals, no="": print(f"{name:34s}{h:>16s}" + "".join(f"{v:>16s}" for v in vals) + f"{no:>16s}")  # noqa: E731
     row("epochs / s", f"{h:.3f}", [f"{x['eps']:.3f}" for x in rs.values()], f"{wo:.3f}")
+    row("  each repeat", " ".join(f"{x:.1f}" for x in hs), [" ".join(f"{x['eps']:.1f}" for x in rss[k]) for k in rs],
+        " ".join(f"{x:.1f}" for x in wos))
+    row("throughput vs headless", "", [f"{100 * x['eps'] / h:.0f}%" for x in rs.values()], f"{100 * wo / h:.0f}%")
+    row("GUI frames / s", "-", [f"{x['fps']:.1f}" for x in rs.values()])
     row("GUI frame median (ms)", "-", [f"{x['median']:.1f}" for x in rs.values()])
     row("GUI frame p95 (ms)", "-", [f"{x['p95']:.1f}" for x in rs.values()])
-    row("throughput vs headless", "", [f"{100 * x['eps'] / h:.0f}%" for x in rs.values()], f"{100 * wo / h:.0f}%")
+    row("still / change cost (ms)", "-", [f"{x['still_ms']:.0f} / {x['change_ms']:.0f}" for x in rs.values()])
+    row("software-GL threads reniced", "-", [f"{x['reniced']:.0f}" for x in rs.values()])
+    row("mesh updates shown", "-", [f"{x['updates']:.0f}" for x in rs.values()])
     row("epoch time (ms)", f"{1e3 * epoch_s:.1f}", [f"{x['worker_step_ms']:.1f}" for x in rs.values()])
+    row("queue wait / epoch (ms)", "-", [f"{x['worker_put_ms']:.1f}" for x in rs.values()])
+    row("autosave / epoch (ms)", "-", [f"{x['worker_snap_ms']:.1f}" for x in rs.values()])
     row("layer publishing / epoch (ms)", f"{1e3 * layer_s:.2f}", [f"{x['worker_layer_ms']:.2f}" for x in rs.values()])
     row("  as % of an epoch", f"{100 * layer_s / epoch_s:.1f}%",
         [f"{100 * x['worker_layer_ms'] / max(x['worker_step_ms'], 1e-9):.1f}%" for x in rs.values()])
     row("GUI layer refresh (ms, main thr.)", "-", [f"{x['gui_layer_ms']:.2f}" for x in rs.values()])
-    print("(no GUI: session + thread worker only; viewer/process: the run in a spawned child process)")
+    print("(no GUI: session + thread worker only; viewer/process: the run in a spawned child process; the "
+          "clock runs from the first to the last epoch's arrival, run.finish() excluded as headless)")
     for k, x in rs.items():
         print(f"goal [{k}]: median <= 50 ms [{'ok' if x['median'] <= 50 else 'MISSED'}], throughput >= 80% "
               f"[{'ok' if x['eps'] >= 0.8 * h else 'MISSED'}]")
     print(f"goal: layers < 5% of an epoch [{'ok' if layer_s < 0.05 * epoch_s else 'MISSED'}]")
+
 
 if __name__ == "__main__":
     main()

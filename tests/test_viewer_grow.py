@@ -88,7 +88,7 @@ def test_grow_pause_resume_stop_scrub_branch(gl, sphere_case, worker):
         _frames_until(ps, v, lambda: time.perf_counter() - t_pause > 1.0, 10)
         assert v.worker.epochs_stepped == e_paused and v.epoch == e_paused
         _click_button(ps, v, "Resume")
-        n_frames += _frames_until(ps, v, lambda: watch() or v.epoch >= 22)
+        n_frames += _frames_until(ps, v, lambda: watch() or v.epoch >= max(22, e_paused + 12))
         assert v.epoch > e_paused
         # live display: positions updated in place between remeshes, re-registered at the remesh
         # (a frame uploads only the newest of the states it drained, so updates <= frames)

@@ -147,14 +147,17 @@ class _ChildQueue:
         state = None
         if w.hook is not None:
             if self._cached is None or self._cached[0] is not u:     # once per update, not per retry
+                t = time.perf_counter()
                 try:
                     st = _run_state(w.hook, u.layers, first=u.kind == "started")
                 except Exception:   # a broken run (the error path): the update still goes out
                     st = None
+                w.state_seconds += time.perf_counter() - t
                 self._cached = (u, st)
             state = self._cached[1]
         stats = {"epochs_stepped": w.epochs_stepped, "step_seconds": w.step_seconds,
-                 "layer_seconds": w.layer_seconds, "state": w.state}
+                 "layer_seconds": w.layer_seconds, "put_seconds": w.put_seconds,
+                 "snapshot_seconds": w.snapshot_seconds, "state_seconds": w.state_seconds, "state": w.state}
         self.q.put(("update", u, stats, state), timeout=timeout)   # raises queue.Full like queue.Queue
         w.hook, self._cached = None, None
 
@@ -170,7 +173,7 @@ STOP_PATIENCE = 0.5
 class _ChildWorker(RunWorker):
     """The thread worker's loop, run on the child's main thread with mp events and queue."""
 
-    def _put(self, u: Update) -> None:
+    def _put_blocking(self, u: Update) -> None:
         t0 = time.perf_counter()
         while True:
             try:
@@ -188,6 +191,7 @@ class _ChildWorker(RunWorker):
 
     def __post_init__(self) -> None:
         self.hook: Any = None
+        self.state_seconds = 0.0     # total spent gathering full run states for the parent
         self._waiting = False
         self._wait_t: float | None = None
         self._waited = 0.0
@@ -277,6 +281,8 @@ class ProcessRunWorker(_ConsumerSide):
             raise ValueError("costly_layers_every must be >= 1")
         self.layer_seconds = 0.0
         self.step_seconds = 0.0
+        self.put_seconds = 0.0       # the child's time blocked on a full pipe (backpressure)
+        self.snapshot_seconds = 0.0  # the child's time gathering full run states at snapshots
         self.epochs_stepped = 0
         self.waiting = False
         self.updates = queue.Queue(maxsize=self.queue_size)
@@ -386,6 +392,8 @@ class ProcessRunWorker(_ConsumerSide):
         self.epochs_stepped = int(stats["epochs_stepped"])
         self.step_seconds = float(stats["step_seconds"])
         self.layer_seconds = float(stats["layer_seconds"])
+        self.put_seconds = float(stats.get("put_seconds", 0.0))
+        self.snapshot_seconds = float(stats.get("state_seconds", 0.0))
         if u.kind == "started":
             m = RunMirror()
             if state is not None:

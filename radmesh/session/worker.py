@@ -157,6 +157,8 @@ class RunWorker(_ConsumerSide):
             raise ValueError("costly_layers_every must be >= 1")
         self.layer_seconds = 0.0     # total spent computing published layers (worker thread)
         self.step_seconds = 0.0      # total spent in run.step()
+        self.put_seconds = 0.0       # total blocked on a full queue (backpressure from the GUI)
+        self.snapshot_seconds = 0.0  # total spent in on_snapshot (the session's autosave)
         self.updates = queue.Queue(maxsize=self.queue_size)
         self._go = threading.Event()
         self._go.set()
@@ -203,6 +205,13 @@ class RunWorker(_ConsumerSide):
 
     # ---- the thread ---------------------------------------------------------------------------
     def _put(self, u: Update) -> None:
+        t = time.perf_counter()
+        try:
+            self._put_blocking(u)
+        finally:
+            self.put_seconds += time.perf_counter() - t
+
+    def _put_blocking(self, u: Update) -> None:
         while True:
             try:
                 self.updates.put(u, timeout=0.05)
@@ -277,7 +286,9 @@ class RunWorker(_ConsumerSide):
                 changed = info.remeshed or F.shape[0] != n_faces or new_snap is not None
                 n_faces = F.shape[0]
                 if new_snap is not None and self.on_snapshot is not None:
+                    t_snap = time.perf_counter()
                     self.on_snapshot(run, new_snap)
+                    self.snapshot_seconds += time.perf_counter() - t_snap
                 renders = run.latest_renders
                 layers, lt = self._layers(run, changed, run.epoch % self.costly_layers_every == 0, new_snap)
                 self._put(Update("epoch", run.epoch, run.total_epochs, info,
