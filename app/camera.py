@@ -84,3 +84,32 @@ def project_to_screen(V: np.ndarray, cam: CameraView) -> tuple[np.ndarray, np.nd
             yn = Vc[:, 1] / (depth * tan_half)
     xy = np.stack([(xn + 1.0) * 0.5 * cam.width, (1.0 - yn) * 0.5 * cam.height], axis=1)
     return xy, depth
+
+
+def framing_camera(lo: np.ndarray, hi: np.ndarray, fov_deg: float, aspect: float,
+                   direction: np.ndarray = np.array([0.0, 0.2, 1.0]), margin: float = 1.1) -> tuple[np.ndarray, np.ndarray]:
+    """A camera position that shows a whole box, looking at its centre from ``direction``.
+
+    Args:
+        lo, hi: (3,) corners of the axis-aligned box.
+        fov_deg: vertical field of view in degrees; ``aspect``: width / height.
+        direction: (3,) from the target toward the camera (the default: in front, a bit above,
+            so with y up a row of meshes along +x reads left to right).
+        margin: > 1 leaves room around the box.
+
+    Returns:
+        ``(location (3,), target (3,))`` for ``ps.look_at``.
+
+    Example:
+        >>> loc, tgt = framing_camera(-np.ones(3), np.ones(3), 90.0, 1.0, np.array([0, 0, 1.0]), 1.0)
+        >>> tgt.tolist(), round(float(loc[2]), 4)
+        ([0.0, 0.0, 0.0], 2.0)
+    """
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    target = 0.5 * (lo + hi)
+    half = np.maximum(0.5 * (hi - lo), 1e-9)
+    tan_v = np.tan(np.radians(fov_deg) / 2.0)
+    # far enough that the box's front face fits both the width and the height of the view
+    dist = margin * (max(half[0] / (tan_v * aspect), half[1] / tan_v) + half[2])
+    d = np.asarray(direction, np.float64)
+    return target + d / np.linalg.norm(d) * dist, target

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from app.camera import CameraView
+from app.camera import CameraView, framing_camera
+from app.compare import CompareView
 from app.lasso import LassoTool, lasso_select
 from app.render_threads import lower_render_thread_priority
 from app.selection_ops import grow_geodesic, grow_rings, load_selection, save_selection
@@ -206,6 +207,9 @@ class Viewer:
         self._streaming = False               # a run streams (ground shadow suspended)
         self.reniced: list[int] = []          # software-GL threads whose priority was lowered
         self._old_switch: float | None = None  # sys.getswitchinterval() before attach
+        self.compare = CompareView()          # side-by-side comparison of edits
+        self.compare_marks: list[str] = []    # nodes ticked in the edit tree
+        self._before_compare: tuple[str, int, bool] | None = None
         self._load_guidance_list()
         self._open_initial(mesh_path, session_dir)
 
@@ -228,6 +232,7 @@ class Viewer:
             return False
         self._stop_worker()
         self.session = session
+        self.compare_marks = []
         self.mesh_path_text = str(path)
         self.show_node("original", 0)
         self.status = f"opened {path} ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)"
@@ -242,6 +247,7 @@ class Viewer:
             return False
         self._stop_worker()
         self.session = s
+        self.compare_marks = []
         self.session_text = str(directory)
         self.show_node(s.current, -1)
         self.status = f"opened session {directory} ({len(s.nodes)} nodes)"
@@ -282,6 +288,7 @@ class Viewer:
         if not tl:
             self.error(f"{node_id} has no snapshot yet")
             return
+        self._end_compare_scene()
         index = index % len(tl)
         try:
             g = self.session.geometry(node_id, index)
@@ -308,6 +315,7 @@ class Viewer:
         m = ps.register_surface_mesh(MESH, self.V, self.F, smooth_shade=True,
                                      edge_width=1.0 if self.wireframe else 0.0)
         m.set_selection_mode("vertices_only")
+        m.set_enabled(not self.compare.active)
         self.n_registrations += 1
         self._refresh_selection()
         self._refresh_texture()
@@ -529,6 +537,68 @@ class Viewer:
             scale = float(np.ptp(self.V, axis=0).max())
             sel = grow_geodesic(self.V, self.F, seeds, self.grow_radius * scale)
         self.set_selection(sel)
+
+    # ------------------------------------------------------------------------------ compare
+    def compare_nodes(self, node_ids: list[str]) -> bool:
+        """Show the latest state of each node side by side (left to right, in this order), each
+        in its own colour, with a table of their numbers; the main mesh is hidden meanwhile."""
+        import polyscope as ps
+
+        assert self.session is not None
+        ids = list(dict.fromkeys(node_ids))
+        if len(ids) < 2:
+            self.error("pick at least two edits to compare (tick them in the edit tree)")
+            return False
+        try:
+            rows = self.compare.show(self.session, ids)
+        except RadmeshError as e:
+            self.error(f"cannot compare: {e}")
+            return False
+        if self._before_compare is None:
+            self._before_compare = (self.node_id, self.tl_index, self.live)
+        self.live = False
+        self.compare.set_wireframe(self.wireframe)
+        for name in (MESH, CORR):
+            if ps.has_surface_mesh(name):
+                ps.get_surface_mesh(name).set_enabled(False)
+        cam = CameraView.from_polyscope()
+        ps.look_at(*framing_camera(self.compare.lo, self.compare.hi, cam.fov_deg, cam.aspect))
+        self.status = "comparing " + ", ".join(r.node_id for r in rows)
+        return True
+
+    def compare_siblings(self, node_id: str | None = None) -> bool:
+        """Compare an edit with its siblings (the other edits branched from the same parent)."""
+        assert self.session is not None
+        nid = node_id or self.node_id
+        node = self.session.nodes[nid]
+        if node.is_root:
+            self.error("the original has no siblings: show an edit, then compare it with its siblings")
+            return False
+        sibs = [c.id for c in self.session.children(node.parent)]
+        if len(sibs) < 2:
+            self.error(f"{nid} has no siblings yet: branch another edit from {node.parent} ('New edit from here')")
+            return False
+        return self.compare_nodes(sibs)
+
+    def end_compare(self) -> None:
+        """Back to the single view the comparison started from."""
+        before = self._before_compare
+        self._end_compare_scene()
+        if before is not None:
+            nid, index, live = before
+            self.show_node(nid, -1 if live else index)
+
+    def _end_compare_scene(self) -> None:
+        import polyscope as ps
+
+        if not self.compare.active:
+            return
+        self.compare.clear()
+        self._before_compare = None
+        if ps.has_surface_mesh(MESH):
+            ps.get_surface_mesh(MESH).set_enabled(True)
+        self._refresh_correspondence()
+        ps.reset_camera_to_home_view()
 
     # ------------------------------------------------------------------------------ runs
     def overrides(self) -> list[str]:
@@ -848,6 +918,7 @@ class Viewer:
             import polyscope as ps
 
             ps.get_surface_mesh(MESH).set_edge_width(1.0 if self.wireframe else 0.0)
+            self.compare.set_wireframe(self.wireframe)
         _, self.session_text = psim.InputText("session", self.session_text)
         if self._button(psim, "Save session"):
             self.save_session()
@@ -1004,6 +1075,19 @@ class Viewer:
             self.set_selection(np.zeros(len(self.V), bool))
             self.status = "new edit: select a region, set the prompt and press Grow"
         psim.Separator()
+        node = self.session.nodes[self.node_id]
+        n_sib = 0 if node.is_root else len(self.session.nodes[node.parent].children)
+        if self._button(psim, "Compare siblings", n_sib >= 2):
+            self.compare_siblings()
+        psim.SameLine()
+        if self._button(psim, f"Compare ticked ({len(self.compare_marks)})", len(self.compare_marks) >= 2):
+            self.compare_nodes(self.compare_marks)
+        if self.compare.active:
+            psim.SameLine()
+            if self._button(psim, "End comparison"):
+                self.end_compare()
+            self.compare.panel(psim)
+        psim.TextDisabled("tick edits to compare them side by side; click one to show it")
         self._tree_node(psim, "original")
 
     def _tree_node(self, psim: Any, nid: str) -> None:
@@ -1015,7 +1099,13 @@ class Viewer:
         if nid == self.node_id:
             flags |= psim.ImGuiTreeNodeFlags_Selected
         label = node.label() + ("" if node.is_root else f"  [{node.status} {node.epoch}/{node.total_epochs}]")
+        ticked, on = psim.Checkbox(f"##cmp{nid}", nid in self.compare_marks)
+        self.item_rects[f"tick {nid}"] = (psim.GetItemRectMin(), psim.GetItemRectMax())
+        if ticked:
+            self.compare_marks = ([m for m in self.compare_marks if m != nid] + ([nid] if on else []))
+        psim.SameLine()
         opened = psim.TreeNodeEx(f"{label}##{nid}", flags)
+        self.item_rects[f"node {nid}"] = (psim.GetItemRectMin(), psim.GetItemRectMax())
         if psim.IsItemClicked():
             self.show_node(nid, -1)
         if opened:
