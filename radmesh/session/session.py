@@ -8,7 +8,7 @@ Folder layout (everything written atomically)::
                                 (vertices, faces, base_origin = original face per base face or -1)
     DIR/edits/<id>/selection.npy
     DIR/edits/<id>/run/         the Run's folder (config.json, log.csv, snapshots/, checkpoint.npz, final.*)
-    DIR/edits/<id>/result.npz   the latest deformed state (written at every snapshot, Stop and Done)
+    DIR/edits/<id>/result.npz   the latest deformed state past the last snapshot (written at Stop and Done)
 
 ``session.json`` is rewritten at every snapshot (from the worker thread, under a lock), so a crash
 or kill loses at most one remesh interval; a node found "running" on load is "interrupted" and can
@@ -436,7 +436,12 @@ class Session:
                               for s in run.snapshots]
             node.epoch = int(run.epoch)
             node.total_epochs = int(run.total_epochs)
-            self._write_result(node_id, run)
+            if snapshot is not None and int(snapshot.epoch) == int(run.epoch):
+                # the snapshot just written is the latest state: a result.npz would duplicate it
+                # (and cost every layer again); drop an older one so the timeline ends here
+                (self.node_dir(node_id) / "result.npz").unlink(missing_ok=True)
+            else:
+                self._write_result(node_id, run)
             self.save()
 
     def _finished(self, node_id: str, run: Any, kind: str) -> None:
