@@ -1,0 +1,191 @@
+"""The live side of the viewer: draining the worker's queue into the scene (newest state only,
+spaced by the measured re-draw cost) and pacing the frame loop. A mixin of
+:class:`app.viewer.Viewer` (main thread only; polyscope holds the GIL while it draws)."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from app.render_threads import lower_render_thread_priority
+from radmesh.errors import RadmeshError
+
+
+class LiveDisplay:
+    """Streaming a running edit into the scene, and the frame loop."""
+
+    def drain(self) -> int:
+        """Consume the worker's queued updates (main thread). Returns how many were consumed."""
+        w = self.worker
+        if w is None:
+            return 0
+        ups = w.poll()
+        force = False
+        for u in ups:
+            if u.kind == "error":
+                self.error(f"run failed: {u.message.splitlines()[0]}")
+                if self.session is not None and self.worker_node:
+                    self.session.mark_error(self.worker_node, u.message)
+                continue
+            if self.worker_norm is None and w.run is not None:
+                self.worker_norm = w.run.normalization
+            if u.info is not None:
+                self.losses.append(float(u.info.loss))
+            self.epoch, self.total_epochs = u.epoch, u.total_epochs
+            if u.renders is not None:
+                self.renders, self._renders_dirty = u.renders, True
+            if u.kind in ("stopped", "done"):
+                self.status = f"{self.worker_node} {u.kind} at epoch {u.epoch}"
+                if self.live and self.node_id == self.worker_node:
+                    self.show_node(self.worker_node, -1)
+                continue
+            if u.vertices is None or not (self.live and self.node_id == self.worker_node):
+                continue
+            inv = self.worker_norm.inverse if self.worker_norm is not None else (lambda x: x)
+            Vu = inv(u.vertices)
+            full = u.faces is not None or u.kind == "started" or (self._pending is None and len(Vu) != len(self.V))
+            if full:
+                self._pending = {"full": True, "V": Vu, "F": u.faces if u.faces is not None else self.F,
+                                 "sel": u.selection, "layers": dict(u.layers or {}),
+                                 "oxyz": None if u.original_xyz is None else inv(u.original_xyz)}
+                force = force or u.kind == "started"
+            elif self._pending is None:
+                self._pending = {"full": False, "V": Vu, "layers": dict(u.layers or {})}
+            else:
+                self._pending["V"] = Vu
+                self._pending["layers"].update(u.layers or {})
+        if self._pending is not None and (force or w is None or not w.alive
+                                          or time.perf_counter() - self._scene_t >= self.refresh_interval):
+            self._apply_pending()
+        if ups and self.live and self.session is not None and self.node_id == self.worker_node:
+            self.tl_index = max(0, len(self.session.timeline(self.node_id)) - 1)
+        return len(ups)
+
+    @property
+    def refresh_interval(self) -> float:
+        """Seconds between scene updates while a run streams: at least ``mesh_refresh_s``, and
+        long enough that re-rendering the changed scene (``change_cost`` seconds per change,
+        measured; the GIL is held meanwhile) takes at most ``render_budget`` of the wall time."""
+        b = self.opt.render_budget
+        return max(self.opt.mesh_refresh_s, self.change_cost * (1.0 - b) / b)
+
+    def _apply_pending(self) -> None:
+        p, self._pending = self._pending, None
+        if p is None:
+            return
+        if p["full"]:
+            self.layers, self.original_xyz = {}, None
+            self._live_uvs(p["F"], p["layers"], p["sel"])
+            self.set_mesh(p["V"], p["F"], np.zeros(len(p["V"]), bool))
+            self.shown_selection_of_run = p["sel"]
+            self.set_layers(p["layers"], p["oxyz"])
+        else:
+            self.update_positions(p["V"])
+            if p["layers"]:
+                self.set_layers(p["layers"])
+        self._scene_t = time.perf_counter()
+        self._scene_changed = True
+
+    def _live_uvs(self, F: np.ndarray, layers: dict, selection: np.ndarray | None) -> None:
+        """Kept input UVs for a live mesh (from the update's face_origin layer and selection)."""
+        s = self.session
+        self.unwrapped = False
+        if s is None or s.corner_uvs is None or "face_origin" not in layers or selection is None:
+            self.uv = self.uv_kept = None
+            return
+        try:
+            self.uv, self.uv_kept = s.live_uvs(self.worker_node, np.asarray(F), layers["face_origin"], selection)
+            self.texture = s.texture()
+        except RadmeshError as e:
+            self.error(str(e))
+            self.uv = self.uv_kept = None
+
+    def _show_renders(self) -> None:
+        import polyscope as ps
+
+        if (not self._renders_dirty or self.renders is None
+                or time.perf_counter() - self._renders_t < max(1.0, self.refresh_interval)):
+            return
+        imgs = np.asarray(self.renders)[-8:]
+        n, H, W = imgs.shape[:3]
+        step = max(1, int(np.ceil(H / 96)))
+        strip = np.concatenate(list(imgs[:, ::step, ::step, :3]), axis=1).astype(np.float32) / 255.0
+        ps.add_color_image_quantity("latest renders", strip, enabled=True, show_fullscreen=False,
+                                    show_in_imgui_window=True)
+        self._renders_dirty, self._renders_t = False, time.perf_counter()
+        self._scene_changed = True
+
+    def _note_input(self, psim: Any) -> None:
+        """Remember when the user last moved or pressed anything (frames run at full rate then)."""
+        io = psim.GetIO()
+        moved = psim.IsMousePosValid() and any(abs(float(d)) > 0.0 for d in io.MouseDelta)
+        if (moved or psim.IsAnyMouseDown() or io.MouseWheel != 0.0 or io.MouseWheelH != 0.0
+                or psim.IsAnyItemActive() or io.KeyCtrl or io.KeyShift or io.KeyAlt):
+            self._input_t = time.perf_counter()
+
+    @property
+    def interacting(self) -> bool:
+        """The user gave input within the last ``interact_s`` seconds."""
+        return time.perf_counter() - self._input_t < self.opt.interact_s
+
+    @property
+    def stepping(self) -> bool:
+        """A run is stepping (alive and not paused)."""
+        return self.worker is not None and self.worker.alive and not self.worker.paused
+
+    def frame_period(self) -> float:
+        """Seconds from one frame's start to the next (see :class:`ViewerOptions`)."""
+        o = self.opt
+        if not self.stepping:
+            return 1.0 / o.fps
+        if self.interacting:
+            return 1.0 / o.fps_running
+        return min(1.0 / o.min_fps_running, max(1.0 / o.fps_running, self.still_cost / o.frame_budget))
+
+    def tick(self) -> float:
+        """One frame (main thread). Measures it: the median still frame gives ``still_cost``, a
+        frame that changed the scene, minus that, updates ``change_cost``. Returns its seconds."""
+        import polyscope as ps
+
+        self._set_streaming(self.worker is not None and self.worker.alive)
+        t0 = time.perf_counter()
+        ps.frame_tick()
+        dt = time.perf_counter() - t0
+        if len(self.tick_times) == 1:           # render threads some drivers start at the first draw
+            self.reniced += lower_render_thread_priority(self.opt.render_thread_nice)
+        self.tick_times = (self.tick_times + [dt])[-600:]
+        if not self.in_screenshot:
+            if self._last_changed:
+                self.change_cost = 0.5 * self.change_cost + 0.5 * max(0.0, dt - self.still_cost)
+            else:
+                self._still_ticks = (self._still_ticks + [dt])[-30:]
+                self.still_cost = float(np.median(self._still_ticks))
+        return dt
+
+    def _set_streaming(self, on: bool) -> None:
+        """Suspend the ground shadow while a run streams (see ``ViewerOptions.ground_shadow``)."""
+        import polyscope as ps
+
+        if on == self._streaming:
+            return
+        self._streaming = on
+        ps.set_ground_plane_mode("shadow_only" if self.opt.ground_shadow and not on else "none")
+
+    def loop(self, max_frames: int | None = None, until: Any = None) -> int:
+        """Run frames until the window closes, ``max_frames`` were drawn or ``until()`` is true,
+        sleeping (in Python: polyscope never releases the GIL) to :meth:`frame_period`.
+        Stops a running edit when the window closes. Returns the number of frames."""
+        import polyscope as ps
+
+        k = 0
+        while (not ps.window_requests_close() and (max_frames is None or k < max_frames)
+               and (until is None or not until())):
+            t0 = time.perf_counter()
+            self.tick()
+            k += 1
+            time.sleep(max(0.002, self.frame_period() - (time.perf_counter() - t0)))
+        if until is None or ps.window_requests_close():
+            self._stop_worker()
+        return k
