@@ -30,7 +30,11 @@ class Panels:
 
         w, h = ps.get_window_size()
         psim.SetNextWindowPos((8, 8), psim.ImGuiCond_Always if self.in_screenshot else psim.ImGuiCond_FirstUseEver)
-        psim.SetNextWindowSize((PANEL_W, max(200, h - 16)), psim.ImGuiCond_FirstUseEver)
+        # a side panel as tall as the window: set again whenever the window (or the viewer) is new,
+        # else left to the user's resizing
+        fit = self._panel_fit != (w, h)
+        psim.SetNextWindowSize((PANEL_W, max(200, h - 16)), psim.ImGuiCond_Always if fit else psim.ImGuiCond_FirstUseEver)
+        self._panel_fit = (w, h)
         psim.Begin("RADmesh", True)
         self.panel_rect = (psim.GetWindowPos(), psim.GetWindowSize())
         for e in self.errors:

@@ -126,6 +126,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self._streaming = False               # a run streams (ground shadow suspended)
         self.reniced: list[int] = []          # software-GL threads whose priority was lowered
         self._old_switch: float | None = None  # sys.getswitchinterval() before attach
+        self._panel_fit: tuple[int, int] | None = None   # window size the panel was fitted to
         self.compare = CompareView()          # side-by-side comparison of edits
         self.compare_marks: list[str] = []    # nodes ticked in the edit tree
         self._before_compare: tuple[str, int, bool] | None = None

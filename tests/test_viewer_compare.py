@@ -157,8 +157,10 @@ def test_compare_ticked_nodes_and_screenshot(gl, viewer, tree, tmp_path):
     _, _, (e1, e2, e3) = tree
     v.show_node(e3, -1)
     _tick(ps, 2)
+    (px, py), (pw, ph) = v.panel_rect
     for nid in (e3, "original"):
         (x0, y0), (x1, y1) = v.item_rects[f"tick {nid}"]
+        assert py <= y0 and y1 <= min(py + ph, H), f"the tick box of {nid} is outside the panel"
         _click(ps, ((x0 + x1) / 2, (y0 + y1) / 2))
     assert v.compare_marks == [e3, "original"]
     _tick(ps)
