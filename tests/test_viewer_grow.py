@@ -14,7 +14,10 @@ from radmesh.run import load_snapshot
 from tests.test_viewer import H, _click_button, _tick, gl  # noqa: F401 - the GL fixture
 from tests.shapes import bump_cap
 
-FAST = ("render.resolution=96; render.views=4; device=cpu; remesh.every=10; remesh.init_iterations=2; "
+# epochs about as heavy as a small real edit (~0.1 s here; Spot at 256² x 8 views is ~0.3 s): on
+# a 642-vertex sphere with 4 tiny views an epoch took 50 ms, which measured the GIL hand-off more
+# than the frame loop
+FAST = ("render.resolution=128; render.views=8; device=cpu; remesh.every=10; remesh.init_iterations=2; "
         "optim.lr=0.01; seed=4")
 
 
