@@ -113,8 +113,13 @@ def worker_only(epochs: int, threads: int, costly_every: int) -> float:
 def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer: str, costly_every: int,
         worker: str = "thread", **opts: float) -> dict:
     """The same run grown from the viewer's controls, paced by the viewer's own loop
-    (:meth:`Viewer.loop`, ``ViewerOptions`` defaults unless ``opts`` override them)."""
+    (:meth:`Viewer.loop`, ``ViewerOptions`` defaults unless ``opts`` override them). A worker
+    kind ending in ``+interact`` moves the mouse over the view every frame (a user hovering or
+    about to drag: the viewer draws at its full ``fps_running`` rate then)."""
     import polyscope as ps
+    import polyscope.imgui as psim
+
+    worker, _, mode = worker.partition("+")
 
     from app.main import init_polyscope
     from app.viewer import Viewer, ViewerOptions
@@ -135,6 +140,9 @@ def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer:
     clock = {"t_first": None, "t_last": None, "ep_first": 0, "ep_seen": 0, "frame0": 0}
 
     def finished() -> bool:
+        if mode == "interact":
+            k = len(v.tick_times)
+            psim.GetIO().AddMousePosEvent(window[0] * 0.7 + 20 * np.sin(k), window[1] * 0.5)
         if v.epoch >= 1:
             if clock["t_first"] is None:
                 clock.update(t_first=time.perf_counter(), ep_first=v.epoch, frame0=len(v.tick_times))
@@ -174,7 +182,8 @@ def main() -> None:
     ap.add_argument("--render-budget", type=float, default=None, help="ViewerOptions.render_budget")
     ap.add_argument("--layer", default="face_quality", help="layer shown while growing ('none': selection colours)")
     ap.add_argument("--costly-every", type=int, default=5, help="publish the COSTLY layers every k epochs")
-    ap.add_argument("--workers", default="thread,process", help="viewer worker kinds to measure (comma list)")
+    ap.add_argument("--workers", default="thread,process,thread+interact",
+                    help="viewer worker kinds to measure (comma list; +interact: the mouse moves over the view)")
     a = ap.parse_args()
     win = tuple(int(x) for x in a.window.lower().split("x"))
     opts = {k: v for k, v in {"fps_running": a.fps_running, "frame_budget": a.frame_budget,
@@ -209,8 +218,9 @@ def main() -> None:
           f"{o.fps_running:g}, frame_budget {o.frame_budget:g}, render_budget {o.render_budget:g}, mesh_refresh "
           f"{1e3 * o.mesh_refresh_s:g} ms, layer shown {a.layer}, torch threads {a.threads}")
     cols = [f"viewer/{k}" for k in rs]
-    print(f"{'':34s}{'headless':>16s}" + "".join(f"{c:>16s}" for c in cols) + f"{'no GUI':>16s}")
-    row = lambda name, h, vals, no="": print(f"{name:34s}{h:>16s}" + "".join(f"{v:>16s}" for v in vals) + f"{no:>16s}")  # noqa: E731
+    cw = max(16, *(len(c) + 2 for c in cols))
+    print(f"{'':34s}{'headless':>16s}" + "".join(f"{c:>{cw}s}" for c in cols) + f"{'no GUI':>16s}")
+    row = lambda name, h, vals, no="": print(f"{name:34s}{h:>16s}" + "".join(f"{v:>{cw}s}" for v in vals) + f"{no:>16s}")  # noqa: E731
     row("epochs / s", f"{h:.3f}", [f"{x['eps']:.3f}" for x in rs.values()], f"{wo:.3f}")
     row("  each repeat", " ".join(f"{x:.1f}" for x in hs), [" ".join(f"{x['eps']:.1f}" for x in rss[k]) for k in rs],
         " ".join(f"{x:.1f}" for x in wos))
@@ -228,9 +238,12 @@ def main() -> None:
     row("  as % of an epoch", f"{100 * layer_s / epoch_s:.1f}%",
         [f"{100 * x['worker_layer_ms'] / max(x['worker_step_ms'], 1e-9):.1f}%" for x in rs.values()])
     row("GUI layer refresh (ms, main thr.)", "-", [f"{x['gui_layer_ms']:.2f}" for x in rs.values()])
-    print("(no GUI: session + thread worker only; viewer/process: the run in a spawned child process; the "
-          "clock runs from the first to the last epoch's arrival, run.finish() excluded as headless)")
+    print("(no GUI: session + thread worker only; viewer/process: the run in a spawned child process; "
+          "+interact: the mouse moves over the view every frame, so frames run at the full rate; the clock runs "
+          "from the first to the last epoch's arrival, run.finish() excluded as headless)")
     for k, x in rs.items():
+        if "+" in k:
+            continue                # interacting is not the goal's setting (a run left to grow)
         print(f"goal [{k}]: median <= 50 ms [{'ok' if x['median'] <= 50 else 'MISSED'}], throughput >= 80% "
               f"[{'ok' if x['eps'] >= 0.8 * h else 'MISSED'}]")
     print(f"goal: layers < 5% of an epoch [{'ok' if layer_s < 0.05 * epoch_s else 'MISSED'}]")
