@@ -153,14 +153,15 @@ class LiveDisplay:
         t0 = time.perf_counter()
         ps.frame_tick()
         dt = time.perf_counter() - t0
-        if len(self.tick_times) == 1:           # render threads some drivers start at the first draw
+        self.ticks += 1
+        if self.ticks == 2:                     # render threads some drivers start at the first draw
             self.reniced += lower_render_thread_priority(self.opt.render_thread_nice)
-        self.tick_times = (self.tick_times + [dt])[-600:]
+        self.tick_times.append(dt)
         if not self.in_screenshot:
             if self._last_changed:
                 self.change_cost = 0.5 * self.change_cost + 0.5 * max(0.0, dt - self.still_cost)
             else:
-                self._still_ticks = (self._still_ticks + [dt])[-30:]
+                self._still_ticks.append(dt)
                 self.still_cost = float(np.median(self._still_ticks))
         return dt
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -118,8 +119,9 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self._scene_t = 0.0                   # when the scene last changed from a stream
         self._scene_changed = False           # this frame changed the scene
         self._last_changed = False
-        self.tick_times: list[float] = []     # seconds of the latest ticks (frame_tick, GIL held)
-        self._still_ticks: list[float] = []   # ... of those that changed nothing in the scene
+        self.ticks = 0                        # frames drawn by tick()
+        self.tick_times: deque[float] = deque(maxlen=600)   # seconds of the latest ticks (GIL held)
+        self._still_ticks: deque[float] = deque(maxlen=30)  # ... of those that changed nothing
         self.still_cost = 0.0                 # measured seconds of a still frame (median)
         self.change_cost = 0.0                # measured extra seconds of a frame that re-renders
         self._input_t = -1e9                  # when the user last gave input

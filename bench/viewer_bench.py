@@ -141,17 +141,18 @@ def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer:
 
     def finished() -> bool:
         if mode == "interact":
-            k = len(v.tick_times)
+            k = v.ticks
             psim.GetIO().AddMousePosEvent(window[0] * 0.7 + 20 * np.sin(k), window[1] * 0.5)
         if v.epoch >= 1:
             if clock["t_first"] is None:
-                clock.update(t_first=time.perf_counter(), ep_first=v.epoch, frame0=len(v.tick_times))
+                clock.update(t_first=time.perf_counter(), ep_first=v.epoch, frame0=v.ticks)
             if v.epoch != clock["ep_seen"]:   # the last epoch's arrival ends the clock (not run.finish())
                 clock.update(t_last=time.perf_counter(), ep_seen=v.epoch)
         return not (v.worker.alive or not v.worker.updates.empty())
 
     v.loop(until=finished)
-    times = v.tick_times[clock["frame0"]:]
+    n_run = v.ticks - clock["frame0"]
+    times = list(v.tick_times)[-n_run:] if n_run > 0 else [float("nan")]
     eps = (clock["ep_seen"] - clock["ep_first"]) / max(clock["t_last"] - clock["t_first"], 1e-9)
     w = v.worker
     out = {"median": float(np.median(times) * 1e3), "p95": float(np.percentile(times, 95) * 1e3), "eps": eps,

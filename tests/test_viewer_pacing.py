@@ -122,7 +122,7 @@ def test_tick_measures_still_and_change_costs(gl, tmp_path):
         assert sys.getswitchinterval() == pytest.approx(0.002)
         for _ in range(6):
             v.tick()
-        assert v.still_cost > 0 and len(v.tick_times) == 6
+        assert v.still_cost > 0 and len(v.tick_times) == 6 == v.ticks
         assert v.change_cost == 0.0
         v._scene_changed = True                     # as _apply_pending does
         v.set_mesh(v.V * 1.01, v.F)
