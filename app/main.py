@@ -61,7 +61,7 @@ def init_polyscope(backend: str) -> None:
     ps.set_frame_tick_limit_fps_mode("ignore_limits")
     ps.set_up_dir("y_up")
     ps.set_ground_plane_mode("shadow_only")
-    ps.init({"auto": "", "glfw": "openGL3_glfw", "egl": "openGL3_egl"}[backend])
+    ps.init({"auto": "auto", "glfw": "openGL3_glfw", "egl": "openGL3_egl"}[backend])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,8 +71,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         init_polyscope(a.backend)
-    except RuntimeError as e:
-        print(f"radmesh-viewer: could not open an OpenGL window: {e}\n\n{NO_DISPLAY_MESSAGE}", file=sys.stderr)
+    except Exception as e:  # noqa: BLE001 - any failure to get a GL context: say what to do, no traceback
+        print(f"radmesh-viewer: could not open an OpenGL window: {type(e).__name__}: {e}\n\n{NO_DISPLAY_MESSAGE}",
+              file=sys.stderr)
         return 2
     from app.viewer import Viewer, ViewerOptions
 

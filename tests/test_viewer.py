@@ -292,6 +292,33 @@ def test_mesh_error_is_shown_not_raised(gl, viewer, tmp_path):
     assert v2.errors and "MeshError" in v2.errors[-1] and v2.session is None
 
 
+@pytest.mark.gui
+def test_viewer_command_opens_with_the_default_backend(tmp_path):
+    """`radmesh-viewer MESH` as a user types it (backend auto) on our own Xvfb: it opens, draws and
+    writes a screenshot with the mesh and the panel in it, exit status 0."""
+    import shutil
+
+    if shutil.which("Xvfb") is None:
+        pytest.skip("Xvfb is not installed (apt-get install xvfb)")
+    proc, r, display = _start_xvfb()
+    try:
+        env = dict(os.environ, DISPLAY=display)
+        shot = tmp_path / "shot.png"
+        run = subprocess.run([sys.executable, "-m", "app.main", str(SPOT), "--frames", "4", "--screenshot", str(shot),
+                              "--window", "800x600"], env=env, capture_output=True, text=True, timeout=120, cwd=REPO)
+    finally:
+        proc.kill()
+        os.close(r)
+    assert run.returncode == 0, run.stderr[-2000:]
+    from PIL import Image
+
+    img = np.asarray(Image.open(shot).convert("RGB"), np.int64)
+    assert img.shape[:2] == (600, 800)
+    grey = (np.abs(img - img.mean(-1, keepdims=True)).max(-1) < 8) & (img.mean(-1) > 60) & (img.mean(-1) < 235)
+    assert grey[:, 420:].mean() > 0.05, "no grey mesh pixels right of the panel"   # Spot, unselected grey
+    assert len(np.unique(img[:, :380].reshape(-1, 3), axis=0)) > 20, "the panel is missing"
+
+
 def test_no_display_prints_a_clear_message():
     env = {k: val for k, val in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     r = subprocess.run([sys.executable, "-m", "app.main", str(SPOT)], env=env, capture_output=True, text=True,
