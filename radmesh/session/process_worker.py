@@ -1,7 +1,7 @@
 """The optimizer worker in a child process: one ``Run`` built and stepped in a ``spawn``-ed process,
 talking to the GUI through bounded ``multiprocessing`` queues.
 
-Why: polyscope holds the GIL for every frame (15-25 ms a still frame, 100-200 ms a redraw), which
+Why: polyscope holds the GIL for every frame (15-45 ms a frame under software GL), which
 starves a worker *thread*. A child process has its own interpreter and GIL, so the GUI's frames
 cost the optimizer only CPU, never the lock.
 
