@@ -16,7 +16,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _face_geometry(V, F, d, l2, cr, area):
     for f in range(F.shape[0]):
         a, b, c = F[f, 0], F[f, 1], F[f, 2]
@@ -49,7 +49,7 @@ def face_geometry(V: np.ndarray, F: np.ndarray):
     return d, l2, cr, area
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _vertex_covariances(F, d, omega_he, amap, n_act, sign, E):
     G = np.empty((3, 3))
     for f in range(F.shape[0]):
@@ -83,7 +83,7 @@ def vertex_covariances(F: np.ndarray, d: np.ndarray, omega_he: np.ndarray, amap:
     return E
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _voronoi_areas(F, l2, cot, area, n, out):
     for f in range(F.shape[0]):
         obtuse = -1
@@ -110,7 +110,7 @@ def voronoi_areas(F: np.ndarray, l2: np.ndarray, cot: np.ndarray, area: np.ndarr
     return out
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _count_free_corners(F, free):
     nc = 0
     nf = 0
@@ -125,7 +125,7 @@ def _count_free_corners(F, free):
     return nc, nf
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _fill_free_corners(F, free, fmap, amap, kappa, d, face_act, corner_face, corner_g, corner_row):
     ic = 0
     jf = 0
@@ -165,7 +165,7 @@ def free_corners(F, free, fmap, amap, kappa, d):
     return face_act, corner_face, corner_g, corner_row
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _vertex_sum(F, x, out):
     for f in range(F.shape[0]):
         for j in range(3):

@@ -22,7 +22,7 @@ import torch
 DEGENERATE_TOL = 1e-9
 
 
-@numba.njit(cache=True, fastmath=False, error_model="numpy")
+@numba.njit(nogil=True, cache=True, fastmath=False, error_model="numpy")
 def _jacobi_eig3(B, W, Q):
     """Eigen-decomposition of the symmetric 3×3 ``B`` (overwritten): eigenvalues in W, vectors in
     the columns of Q."""
@@ -70,7 +70,7 @@ def _jacobi_eig3(B, W, Q):
         W[k] = B[k, k]
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _svd3(A, U, sig, V, B, W, V0, Q, AV, av):
     """A = U·diag(sig)·Vᵀ, sig descending ≥ 0, U and V orthogonal (via the eigenvectors of AᵀA).
     ``V0`` is a warm start (an orthogonal guess of V, e.g. the rest shape's): the Jacobi sweeps run
@@ -148,14 +148,14 @@ def _svd3(A, U, sig, V, B, W, V0, Q, AV, av):
     sig[2] = s3
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _det3(M):
     return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
             - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
             + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _forward_kernel(E, c, t, V0, official, R, Ut, Vo, st, degenerate):
     n = E.shape[0]
     Q = np.empty((3, 3))
@@ -199,7 +199,7 @@ def _forward_kernel(E, c, t, V0, official, R, Ut, Vo, st, degenerate):
                     R[i, s, r] = acc
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _backward_kernel(G, Ut, Vo, st, c, official, dt):
     n = G.shape[0]
     G0 = np.empty((3, 3))

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _rhs_forward(dM, face_act, corner_face, corner_g, corner_row, b):
     for k in range(corner_face.shape[0]):
         f = corner_face[k]
@@ -28,7 +28,7 @@ def _rhs_forward(dM, face_act, corner_face, corner_g, corner_row, b):
             b[row, r] += acc
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _rhs_backward(gb, face_act, corner_face, corner_g, corner_row, gdM):
     for k in range(corner_face.shape[0]):
         f = corner_face[k]
@@ -75,7 +75,7 @@ class RHSAssemble(torch.autograd.Function):
         return gdM, None, None, None, None, None
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _transform_rhs_forward(R, s, face_act, corner_face, corner_g, corner_row, n_act, b):
     """b[row_k] += (Σ_j ΔM_{a_j})·g_k with ΔM_a = diag(s_a)·R_a − I; corners grouped by face
     (``corner_face`` non-decreasing), so each face's sum is formed once, in registers."""
@@ -105,7 +105,7 @@ def _transform_rhs_forward(R, s, face_act, corner_face, corner_g, corner_row, n_
             k += 1
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _transform_rhs_backward(gb, R, s, face_act, corner_face, corner_g, corner_row, n_act, gR, gs):
     """The transpose of :func:`_transform_rhs_forward`: fills gR (k,3,3) and gs (k,3)."""
     gsig = np.empty((3, 3))

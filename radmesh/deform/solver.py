@@ -25,7 +25,7 @@ SOLVERS = ("auto", "qdldl", "cholespy", "scipy")
 QDLDL_AUTO_MAX_N = 15000
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _ldl_solve(Rp, Ri, Rx, Lp, Li, Lx, dinv, perm, b, x, w):
     """x = A⁻¹·b for A = P·(I+L)·D·(I+L)ᵀ·Pᵀ, P[perm[k], k] = 1, with L strictly lower given both
     by rows (Rp, Ri, Rx: CSR) and by columns (Lp, Li, Lx: CSC), so both triangular sweeps gather.
@@ -54,7 +54,7 @@ def _ldl_solve(Rp, Ri, Rx, Lp, Li, Lx, dinv, perm, b, x, w):
             x[pj, c] = w[j, c]
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _ldl_solve3(Rp, Ri, Rx, Lp, Li, Lx, dinv, perm, b, x, w):
     """:func:`_ldl_solve` unrolled for k = 3 right-hand sides (the deformer's x, y, z)."""
     n = b.shape[0]

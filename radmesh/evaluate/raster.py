@@ -19,7 +19,7 @@ GRAY = (0.78, 0.78, 0.80)
 HIGHLIGHT = (0.95, 0.55, 0.15)
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _raster(px, py, pz, faces, vcol, edge_px, img, zbuf):  # pragma: no cover - compiled
     H, W = zbuf.shape
     for f in range(faces.shape[0]):

@@ -5,7 +5,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def assemble(P, F, sel, alive, moved, forig, vface, bary, cnt, nV0, F0):
     """Compact alive vertices (slot order) and faces (untouched input faces first, in input order, then
     the new ones). Returns ``(V, F, sel, vertex_origin, face_origin, bary_face, bary)``."""
@@ -63,7 +63,7 @@ def assemble(P, F, sel, alive, moved, forig, vface, bary, cnt, nV0, F0):
     return Vo, Fo, So, vo, fo, bf, bo
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def selected_area_and_lock(V, F, sel):
     """Total area of faces with a selected vertex, and the lock mask (unselected, or sharing a face
     with an unselected vertex)."""
@@ -94,7 +94,7 @@ def selected_area_and_lock(V, F, sel):
     return area, lock
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def input_maps(F0, nV0, opp0):
     """Vertex-to-face CSR of the input, the first incident face per vertex, and the boundary-walk links
     (previous / next boundary half-edge, -1 for interior half-edges) plus each vertex's outgoing

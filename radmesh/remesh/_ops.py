@@ -14,17 +14,17 @@ from numba import njit
 from radmesh.remesh._topology import nxt, prv
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def _tgt(F, h):
     return F[h // 3, (h % 3 + 1) % 3]
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def _src(F, h):
     return F[h // 3, h % 3]
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def fan(v, opp, vhe, buf):
     """Write the outgoing half-edges of vertex ``v`` into ``buf``; return how many (-1 if buf overflows)."""
     h0 = vhe[v]
@@ -54,18 +54,18 @@ def fan(v, opp, vhe, buf):
     return n
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _fnormal(P, x, y, z):
     return _cross(P[y, 0] - P[x, 0], P[y, 1] - P[x, 1], P[y, 2] - P[x, 2],
                   P[z, 0] - P[x, 0], P[z, 1] - P[x, 1], P[z, 2] - P[x, 2])
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _d2(P, a, b):
     dx = P[a, 0] - P[b, 0]
     dy = P[a, 1] - P[b, 1]
@@ -73,7 +73,7 @@ def _d2(P, a, b):
     return dx * dx + dy * dy + dz * dz
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive, cnt):
     f0 = h // 3
     i = h % 3
@@ -156,7 +156,7 @@ def _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, 
     vhe[m] = 3 * g0
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive, cnt,
                      hi, tch):
     """Split (at the midpoint) every eligible edge longer than ``hi * L_edge`` until none is left.
@@ -236,7 +236,7 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
     return 0, total
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _faces_ok(r, s, px, py, pz, smove, c, d, f0, f1, Le2, cos_min, P, F, fb, n):
     """New edge lengths and normal turns of the faces in fan ``fb`` when r and s merge at p."""
     for k in range(n):
@@ -277,7 +277,7 @@ def _faces_ok(r, s, px, py, pz, smove, c, d, f0, f1, Le2, cos_min, P, F, fb, n):
     return True
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, F, opp, vhe, mark, cnt,
                  buf, buf2):
     """Link condition, new edge lengths and face-normal turns for collapsing r into s at p."""
@@ -328,7 +328,7 @@ def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, 
     return True, nr, ns
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mark, cnt, hi, cos_min,
                   maxval, buf, buf2, allow_mid):
     f0 = h // 3
@@ -448,7 +448,7 @@ def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mar
     return True
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def collapse_short_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, moved, forig, alive, mark, cnt, lo,
                          hi, cos_min, maxval, buf, buf2, max_passes, tch, allow_mid):
     """Collapse eligible edges shorter than ``lo * L_edge``; return the number of collapses.
@@ -499,7 +499,7 @@ def collapse_short_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, moved, forig, a
     return total
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _edge_exists(c, d, F, opp, vhe, buf):
     n = fan(c, opp, vhe, buf)
     if n < 0:
@@ -511,7 +511,7 @@ def _edge_exists(c, d, F, opp, vhe, buf):
     return False
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min_q_ratio, fix_q,
                   use_valence, tch, vsq):
     """Flip interior edges among selected vertices when that lowers the valence excess.
@@ -665,7 +665,7 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
     return total
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def tangential_smooth(P, F, opp, vhe, vb, sel, lock, alive, moved, cnt, buf, Q, W, lam, cos_min):
     """One Jacobi sweep of tangential smoothing of selected vertices.
 

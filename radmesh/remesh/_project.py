@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def closest_on_triangle(px, py, pz, V, F, f):
     """Barycentric coordinates (b0, b1, b2) of the closest point of triangle ``f`` to ``p``.
 
@@ -75,7 +75,7 @@ def closest_on_triangle(px, py, pz, V, F, f):
     return u, v, w
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def _point(V, F, f, b0, b1, b2):
     a = F[f, 0]
     b = F[f, 1]
@@ -85,14 +85,14 @@ def _point(V, F, f, b0, b1, b2):
             b0 * V[a, 2] + b1 * V[b, 2] + b2 * V[c, 2])
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _dist2_face(px, py, pz, V, F, f):
     b0, b1, b2 = closest_on_triangle(px, py, pz, V, F, f)
     x, y, z = _point(V, F, f, b0, b1, b2)
     return (x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2, b0, b1, b2
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def walk_to_surface(px, py, pz, f, V, F, opp, vstart, vfaces):
     """Local descent over input faces from face ``f``; return ``(face, b0, b1, b2)``."""
     d, b0, b1, b2 = _dist2_face(px, py, pz, V, F, f)
@@ -143,7 +143,7 @@ def walk_to_surface(px, py, pz, f, V, F, opp, vstart, vfaces):
     return f, b0, b1, b2
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _seg(px, py, pz, V, F, hb):
     f = hb // 3
     i = hb % 3
@@ -166,7 +166,7 @@ def _seg(px, py, pz, V, F, hb):
     return (x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2, t
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def walk_to_boundary(px, py, pz, hb, V, F, bprev, bnext):
     """Local descent along the input boundary polyline from boundary half-edge ``hb``; ``(hb, t)``."""
     d, t = _seg(px, py, pz, V, F, hb)
@@ -188,7 +188,7 @@ def walk_to_boundary(px, py, pz, hb, V, F, bprev, bnext):
     return hb, t
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def project_vertices(P, vb, sel, alive, moved, vface, vbe, bary, cnt, V0, F0, opp0, vstart, vfaces,
                      bprev, bnext):
     """Project every moved selected vertex onto the input surface (boundary vertices onto the input
@@ -220,7 +220,7 @@ def project_vertices(P, vb, sel, alive, moved, vface, vbe, bary, cnt, V0, F0, op
         P[v, 2] = z
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def interpolate_rows(A, F0, bf, bo, rows):
     """Barycentric interpolation of the input rows ``A (V0,k)`` at ``(bf, bo)`` for output ``rows``."""
     k = A.shape[1]

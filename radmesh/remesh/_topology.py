@@ -11,19 +11,19 @@ from numba import njit
 from radmesh.errors import MeshError
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def nxt(h):
     """Next half-edge in the same face."""
     return h - h % 3 + (h % 3 + 1) % 3
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def prv(h):
     """Previous half-edge in the same face."""
     return h - h % 3 + (h % 3 + 2) % 3
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _build(F, nV):
     """Build twins, one outgoing half-edge per vertex and a list of manifold problems.
 

@@ -18,7 +18,7 @@ from numba import njit, prange
 _W_EPS = 1e-9  # vertices with w below this are behind the eye: their triangles are skipped
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(nogil=True, parallel=True, cache=True, fastmath=False)
 def zbuffer_kernel(pos, tri, H, W, ids, depth):
     """Fill ``ids (B,H,W) int32`` (triangle index, -1 background) and ``depth (B,H,W) float64``
     (z/w, +inf background; both are initialised here) by a nearest-z/w test. Inclusive edges, no culling, z/w clipped to
@@ -83,7 +83,7 @@ def zbuffer_kernel(pos, tri, H, W, ids, depth):
                         ids[b, py, px] = f
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(nogil=True, parallel=True, cache=True, fastmath=False)
 def rast_from_ids_kernel(pos, tri, ids, rast, rast_db, with_db):
     """Per pixel with a triangle: perspective-correct barycentrics from clip-space edge functions
     at the pixel centre (nvdiffrast's formula), z/w, id+1, and the pixel-space derivatives
@@ -156,7 +156,7 @@ def rast_from_ids_kernel(pos, tri, ids, rast, rast_db, with_db):
                 rast_db[b, py, px, 3] = dvdy
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(nogil=True, parallel=True, cache=True, fastmath=False)
 def rast_backward_kernel(pos, tri, rast, grad_uv, grad_pos):
     """Scatter d loss/d(u,v) of every covered pixel into ``grad_pos (B,V,4) float64`` (x, y, w;
     z gets nothing), holding the triangle id (``rast[..., 3] - 1``) and the pixel fixed.
@@ -219,7 +219,7 @@ def rast_backward_kernel(pos, tri, rast, grad_uv, grad_pos):
 _AA_TOL = 1.0 / 16.0  # how far (in pixels) beyond the pixel segment a crossing is still accepted
 
 
-@njit(cache=True, fastmath=False)  # tiny: serial beats a thread-pool wake-up
+@njit(nogil=True, cache=True, fastmath=False)  # tiny: serial beats a thread-pool wake-up
 def screen_kernel(pos, H, W, scr):
     """``scr (B,V,3) float64`` = (sx, sy, w) of every vertex (sx, sy undefined where w <= 0)."""
     B, V, _ = pos.shape
@@ -232,7 +232,7 @@ def screen_kernel(pos, H, W, scr):
             scr[b, i, 2] = w
 
 
-@njit(cache=True, fastmath=False)  # tiny: serial beats a thread-pool wake-up
+@njit(nogil=True, cache=True, fastmath=False)  # tiny: serial beats a thread-pool wake-up
 def silhouette_kernel(scr, tri, opp, sil):
     """``sil (B,F) uint8``: bit k set when edge k of the triangle is a silhouette in view b
     (boundary edge, or the neighbour's far vertex projects on the same side as ours)."""
@@ -263,12 +263,12 @@ def silhouette_kernel(scr, tri, opp, sil):
             sil[b, t] = m
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def _screen(scr, b, i):
     return scr[b, i, 0], scr[b, i, 1], scr[b, i, 2]
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _find_edge(scr, tri, sil, b, t, horizontal, c_across, o_along, dirsign):
     """For occluder triangle ``t`` find the silhouette edge crossing the segment between the
     two pixel centres. ``c_across`` is the segment's fixed coordinate (y for a horizontal pair),
@@ -300,7 +300,7 @@ def _find_edge(scr, tri, sil, b, t, horizontal, c_across, o_along, dirsign):
     return -1, 0.0
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _pair(scr, tri, sil, rast, b, p0y, p0x, p1y, p1x, horizontal):
     """Classify one neighbour pair. Returns (ok, tpix_y, tpix_x, opix_y, opix_x, t, k, d)."""
     id0 = int(rast[b, p0y, p0x, 3])
@@ -336,7 +336,7 @@ def _pair(scr, tri, sil, rast, b, p0y, p0x, p1y, p1x, horizontal):
     return True, ty, tx, oy, ox, t, k, d
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(nogil=True, parallel=True, cache=True, fastmath=False)
 def aa_forward_kernel(color, rast, scr, tri, sil, out, flip_chw):
     """Write ``color`` (B,H,W,C) float32 plus the analytic coverage blend into ``out``: (B,H,W,C)
     or, with ``flip_chw``, (B,C,H,W) with rows flipped (top row first). The backward rescans."""
@@ -379,7 +379,7 @@ def aa_forward_kernel(color, rast, scr, tri, sil, out, flip_chw):
                             out[b, my, mx, c] += delta
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(nogil=True, parallel=True, cache=True, fastmath=False)
 def aa_backward_kernel(color, rast, pos, scr, tri, sil, grad_out, grad_color, grad_pos, boost,
                        flip_chw):
     """Rescan the pairs of the forward. ``grad_out`` has the layout of the forward's ``out``;

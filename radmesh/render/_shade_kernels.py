@@ -23,7 +23,7 @@ from numba import njit, prange
 GRAZING = 0.1
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(nogil=True, parallel=True, cache=True, fastmath=False)
 def shade_forward_kernel(rast, tri, N, P, G, campos, lightpos, power, albedo, use_colors, bg,
                          out):
     """``rast`` (B,H,W,4) f32; ``N``,``P`` (V,3) f32; ``G`` (F,3) unit face normals;
@@ -81,7 +81,7 @@ def shade_forward_kernel(rast, tri, N, P, G, campos, lightpos, power, albedo, us
                 out[b, py, px, 3] = 1.0
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(nogil=True, parallel=True, cache=True, fastmath=False)
 def shade_backward_kernel(rast, tri, N, P, G, campos, lightpos, power, grad_out,
                           grad_uv, gN, gP, gG):
     """Gradients of the gray-albedo shading. ``grad_out`` (B,H,W,4); writes channels 0, 1 of
@@ -184,7 +184,7 @@ def shade_backward_kernel(rast, tri, N, P, G, campos, lightpos, power, grad_out,
                 grad_uv[b, py, px, 1] = gv
 
 
-@njit(cache=True, fastmath=False)
+@njit(nogil=True, cache=True, fastmath=False)
 def normals_forward_kernel(V, F, vn, fn, vsum_len, fn_len):
     """Unit area-weighted vertex normals ``vn`` (V,3) and unit face normals ``fn`` (F,3)
     (degenerate → (0,0,1)); also the norms needed by the backward."""
@@ -214,7 +214,7 @@ def normals_forward_kernel(V, F, vn, fn, vsum_len, fn_len):
             vn[i, 0] = 0.0; vn[i, 1] = 0.0; vn[i, 2] = 1.0
 
 
-@njit(cache=True, fastmath=False)
+@njit(nogil=True, cache=True, fastmath=False)
 def normals_backward_kernel(V, F, vn, fn, vsum_len, fn_len, g_vn, g_fn, g_V):
     """Backward of :func:`normals_forward_kernel`; accumulates into ``g_V`` (V,3) float64."""
     nv = V.shape[0]
@@ -246,7 +246,7 @@ def normals_backward_kernel(V, F, vn, fn, vsum_len, fn_len, g_vn, g_fn, g_V):
         g_V[i0, 0] -= g1x + g2x; g_V[i0, 1] -= g1y + g2y; g_V[i0, 2] -= g1z + g2z
 
 
-@njit(cache=True, fastmath=False)
+@njit(nogil=True, cache=True, fastmath=False)
 def project_kernel(V, mvp, pos):
     """``pos[b, i] = mvp[b] @ [V[i], 1]`` as float32 (B,V,4); V (V,3) float64, mvp (B,4,4)."""
     B = mvp.shape[0]
@@ -257,7 +257,7 @@ def project_kernel(V, mvp, pos):
                                 + mvp[b, r, 2] * V[i, 2] + mvp[b, r, 3])
 
 
-@njit(cache=True, fastmath=False)
+@njit(nogil=True, cache=True, fastmath=False)
 def project_backward_kernel(grad_pos, mvp, gV):
     """``gV[i, c] += Σ_b Σ_r grad_pos[b, i, r] · mvp[b, r, c]`` (c < 3)."""
     B = mvp.shape[0]

@@ -6,7 +6,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _best_rect(occ, aw, ah):
     H, W = occ.shape
     heights = np.zeros(W + 1, np.int64)

@@ -21,7 +21,7 @@ def uv_to_pixels(corner_uvs: np.ndarray, height: int, width: int) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _raster_ids(P, H, W):
     ids = np.full((H, W), -1, np.int64)
     bary = np.zeros((H, W, 3), np.float64)
@@ -71,7 +71,7 @@ def rasterize_uv(corner_uvs: np.ndarray, height: int, width: int) -> tuple[np.nd
     return _raster_ids(np.ascontiguousarray(P), int(height), int(width))
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _occupancy(P, H, W):
     occ = np.zeros((H, W), np.bool_)
     for f in range(P.shape[0]):
