@@ -157,7 +157,7 @@ class _ChildQueue:
             state = self._cached[1]
         stats = {"epochs_stepped": w.epochs_stepped, "step_seconds": w.step_seconds,
                  "layer_seconds": w.layer_seconds, "put_seconds": w.put_seconds,
-                 "snapshot_seconds": w.snapshot_seconds, "state_seconds": w.state_seconds, "state": w.state}
+                 "state_seconds": w.state_seconds, "state": w.state}
         self.q.put(("update", u, stats, state), timeout=timeout)   # raises queue.Full like queue.Queue
         w.hook, self._cached = None, None
 
