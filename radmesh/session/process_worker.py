@@ -259,32 +259,10 @@ class ProcessRunWorker(_ConsumerSide):
             before it counts as hung and is terminated with an ``"error"`` update (None: no limit).
     """
 
-    make_run: Callable[[], Any]
-    queue_size: int = 4
-    torch_threads: int | None = None
-    on_started: Callable[[Any], None] | None = None
-    on_snapshot: Callable[[Any, Snapshot], None] | None = None
-    on_finished: Callable[[Any, str], None] | None = None
-    finish_on_done: bool = True
-    publish_layers: bool = True
-    costly_layers_every: int = 5
     start_timeout: float | None = 600.0
-    updates: queue.Queue = field(init=False)
-    run: Any = field(init=False, default=None)
-    error: str | None = field(init=False, default=None)
-    state: str = field(init=False, default="idle")
 
     def __post_init__(self) -> None:
-        if self.queue_size < 1:
-            raise ValueError("queue_size must be >= 1")
-        if self.costly_layers_every < 1:
-            raise ValueError("costly_layers_every must be >= 1")
-        self.layer_seconds = 0.0
-        self.step_seconds = 0.0
-        self.put_seconds = 0.0       # the child's time blocked on a full pipe (backpressure)
-        self.snapshot_seconds = 0.0  # the child's time gathering full run states at snapshots
-        self.epochs_stepped = 0
-        self.waiting = False
+        super().__post_init__()      # the counters mirror the child's (put: its pipe; snapshot: run states)
         self.updates = queue.Queue(maxsize=self.queue_size)
         self._ctx = mp.get_context("spawn")
         self._q = self._ctx.Queue(maxsize=self.queue_size)
@@ -295,8 +273,6 @@ class ProcessRunWorker(_ConsumerSide):
         self._proc: Any = None
         self._thread: threading.Thread | None = None
         self._t0 = 0.0
-        self._paused_time = 0.0
-        self._pause_start: float | None = None
 
     # ---- control (parent) ----------------------------------------------------------------------
     def start(self) -> "ProcessRunWorker":

@@ -70,11 +70,40 @@ class Update:
     layer_seconds: float = 0.0
 
 
+@dataclass
 class _ConsumerSide:
-    """What the GUI thread calls on either worker (thread or process): pause/resume, elapsed time,
-    polling and joining. Subclasses set ``updates`` (a queue), ``_go`` (a threading or
-    multiprocessing Event: set = stepping), ``state``, ``alive``, ``_thread``, ``_t0``,
-    ``_paused_time`` and ``_pause_start``."""
+    """What either worker (thread or process) takes and what the GUI thread calls on it: the
+    options below (documented on :class:`RunWorker`), their validation and the worker's counters,
+    pause/resume, elapsed time, polling and joining. Subclasses set ``updates`` (a queue), ``_go``
+    (a threading or multiprocessing Event: set = stepping), ``alive``, ``_thread`` and ``_t0``."""
+
+    make_run: Callable[[], Any]
+    queue_size: int = 4
+    torch_threads: int | None = None
+    on_started: Callable[[Any], None] | None = None
+    on_snapshot: Callable[[Any, Snapshot], None] | None = None
+    on_finished: Callable[[Any, str], None] | None = None
+    finish_on_done: bool = True
+    publish_layers: bool = True
+    costly_layers_every: int = 5
+    updates: queue.Queue = field(init=False)
+    run: Any = field(init=False, default=None)
+    error: str | None = field(init=False, default=None)
+    state: str = field(init=False, default="idle")   # idle|starting|running|paused|stopped|done|error
+
+    def __post_init__(self) -> None:
+        if self.queue_size < 1:
+            raise ValueError("queue_size must be >= 1")
+        if self.costly_layers_every < 1:
+            raise ValueError("costly_layers_every must be >= 1")
+        self.layer_seconds = 0.0     # total spent computing published layers
+        self.step_seconds = 0.0      # total spent in run.step()
+        self.put_seconds = 0.0       # total blocked on a full queue (backpressure from the GUI)
+        self.snapshot_seconds = 0.0  # total spent on snapshots (autosave, or the child's run state)
+        self.epochs_stepped = 0
+        self.waiting = False         # True while the run idles in a pause (no epoch in flight)
+        self._paused_time = 0.0
+        self._pause_start: float | None = None
 
     def pause(self) -> None:
         """Stop stepping after the current epoch (the thread or child process stays alive)."""
@@ -136,39 +165,14 @@ class RunWorker(_ConsumerSide):
             every remesh); the :data:`EVERY_EPOCH` ones go out every epoch.
     """
 
-    make_run: Callable[[], Any]
-    queue_size: int = 4
-    torch_threads: int | None = None
-    on_started: Callable[[Any], None] | None = None
-    on_snapshot: Callable[[Any, Snapshot], None] | None = None
-    on_finished: Callable[[Any, str], None] | None = None
-    finish_on_done: bool = True
-    publish_layers: bool = True
-    costly_layers_every: int = 5
-    updates: queue.Queue = field(init=False)
-    run: Any = field(init=False, default=None)
-    error: str | None = field(init=False, default=None)
-    state: str = field(init=False, default="idle")   # idle|starting|running|paused|stopped|done|error
-
     def __post_init__(self) -> None:
-        if self.queue_size < 1:
-            raise ValueError("queue_size must be >= 1")
-        if self.costly_layers_every < 1:
-            raise ValueError("costly_layers_every must be >= 1")
-        self.layer_seconds = 0.0     # total spent computing published layers (worker thread)
-        self.step_seconds = 0.0      # total spent in run.step()
-        self.put_seconds = 0.0       # total blocked on a full queue (backpressure from the GUI)
-        self.snapshot_seconds = 0.0  # total spent in on_snapshot (the session's autosave)
+        super().__post_init__()
         self.updates = queue.Queue(maxsize=self.queue_size)
         self._go = threading.Event()
         self._go.set()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._t0 = 0.0
-        self._paused_time = 0.0
-        self._pause_start: float | None = None
-        self.epochs_stepped = 0
-        self.waiting = False     # True while the thread idles in a pause (no epoch in flight)
 
     # ---- control (any thread) -------------------------------------------------------------
     def start(self) -> "RunWorker":
