@@ -14,6 +14,7 @@ from PIL import Image
 from app.camera import CameraView, framing_camera, project_to_screen
 from app.compare import PALETTE, PREFIX, side_by_side_offsets
 from radmesh.mesh import Mesh, face_quality
+from radmesh.render import look_at
 from radmesh.session import Session
 from tests.shapes import bump_cap
 from tests.test_viewer import H, W, _click, _click_button, _tick, gl  # noqa: F401 - the GL fixture
@@ -37,22 +38,11 @@ def test_side_by_side_offsets_make_a_row_without_overlap():
     assert side_by_side_offsets([]).shape == (0, 3)
 
 
-def _look_at(loc, target, up=np.array([0.0, 1.0, 0.0])):
-    f = (target - loc) / np.linalg.norm(target - loc)
-    r = np.cross(f, up)
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    M = np.eye(4)
-    M[0, :3], M[1, :3], M[2, :3] = r, u, -f
-    M[:3, 3] = -M[:3, :3] @ loc
-    return M
-
-
 @pytest.mark.parametrize("w,h", [(1280, 1400), (1600, 500)])
 def test_framing_camera_keeps_the_box_in_view(w, h):
     lo, hi = np.array([-0.5, -1.0, -1.0]), np.array([6.0, 1.3, 1.0])        # a wide row of meshes
     loc, target = framing_camera(lo, hi, 45.0, w / h)
-    cam = CameraView(_look_at(loc, target), 45.0, w, h)
+    cam = CameraView(look_at(loc, target)[0], 45.0, w, h)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     xy, depth = project_to_screen(corners, cam)
     assert (depth > 0).all()

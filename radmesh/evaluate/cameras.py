@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from radmesh.errors import ConfigError
+from radmesh.render.cameras import look_at
 
 #: The paper's CLIP evaluation views: 4 elevations x 8 azimuths = 32 views.
 CLIP_ELEVATIONS = (15.0, 30.0, 45.0, 60.0)
@@ -36,23 +37,6 @@ class ViewCameras:
 
     def __len__(self) -> int:
         return int(self.mvp.shape[0])
-
-
-def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 1.0, 0.0)) -> np.ndarray:
-    """OpenGL ``lookAt`` view matrix (camera looks down its -z axis). Returns ``(4,4) float64``."""
-    eye = np.asarray(eye, np.float64)
-    f = np.asarray(target, np.float64) - eye
-    f /= np.linalg.norm(f)
-    up = np.asarray(up, np.float64)
-    s = np.cross(f, up)
-    if np.linalg.norm(s) < 1e-9:  # looking straight along the up axis: pick another up
-        s = np.cross(f, np.array([0.0, 0.0, 1.0]))
-    s /= np.linalg.norm(s)
-    u = np.cross(s, f)
-    M = np.eye(4)
-    M[0, :3], M[1, :3], M[2, :3] = s, u, -f
-    M[:3, 3] = -M[:3, :3] @ eye
-    return M
 
 
 def perspective(fov_deg: float, near: float, far: float, aspect: float = 1.0) -> np.ndarray:
@@ -88,7 +72,7 @@ def orbit_cameras(elevations, azimuths, *, distance: float = 3.0, fov: float = 4
     e, a = np.radians(el), np.radians(az)
     pos = c + distance * np.stack([np.cos(e) * np.cos(a), np.sin(e), np.cos(e) * np.sin(a)], -1)
     P = perspective(fov, near=distance * 0.05, far=distance * 4.0)
-    views = np.stack([look_at(p, c) for p in pos])
+    views = look_at(pos, c)
     return ViewCameras(mvp=P[None] @ views, view=views, proj=np.broadcast_to(P, views.shape).copy(),
                        campos=pos, elevation=el, azimuth=az)
 
