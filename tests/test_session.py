@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import threading
 import time
 
 import numpy as np
@@ -17,19 +16,8 @@ from radmesh.errors import RunError, SelectionError
 from radmesh.mesh import Mesh, load_mesh
 from radmesh.run import load_snapshot
 from radmesh.session import RunWorker, Session
+from tests.edits import FAST, OFFSET, SCALE, run_to_end as _finish, wait_until as _wait
 from tests.shapes import bump_cap
-
-FAST = ["render.resolution=40", "render.views=2", "device=cpu", "remesh.every=3",
-        "remesh.init_iterations=2", "optim.lr=0.01", "seed=2"]
-SCALE, OFFSET = 10.0, np.array([5.0, -2.0, 3.0])   # user units differ from the normalized frame
-
-
-def _wait(pred, timeout=60.0):
-    t0 = time.perf_counter()
-    while not pred():
-        if time.perf_counter() - t0 > timeout:
-            raise AssertionError("timed out waiting")
-        time.sleep(0.02)
 
 
 @pytest.fixture(scope="module")
@@ -44,15 +32,6 @@ def problem(tmp_path_factory):
     mesh = Mesh(V * SCALE + OFFSET, F, corner_uvs=uv)
     sel = V[:, 1] > 0.55
     return d, mesh, sel
-
-
-def _finish(session, node_id, **kw):
-    w = session.start(node_id, **kw)
-    ups = []
-    _wait(lambda: (ups.extend(w.poll()) or True) and not w.alive, 240)
-    ups.extend(w.poll())
-    assert w.error is None, w.error
-    return w, ups
 
 
 @pytest.fixture(scope="module")

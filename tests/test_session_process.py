@@ -16,19 +16,8 @@ from radmesh.errors import RunError
 from radmesh.mesh import Mesh
 from radmesh.run import load_snapshot
 from radmesh.session import ProcessRunWorker, RunMirror, Session
+from tests.edits import FAST, OFFSET, SCALE, run_to_end, wait_until as _wait
 from tests.shapes import bump_cap
-
-FAST = ["render.resolution=40", "render.views=2", "device=cpu", "remesh.every=3",
-        "remesh.init_iterations=2", "optim.lr=0.01", "seed=2"]
-SCALE, OFFSET = 10.0, np.array([5.0, -2.0, 3.0])
-
-
-def _wait(pred, timeout=60.0):
-    t0 = time.perf_counter()
-    while not pred():
-        if time.perf_counter() - t0 > timeout:
-            raise AssertionError("timed out waiting")
-        time.sleep(0.02)
 
 
 def _pid_alive(pid: int) -> bool:
@@ -69,15 +58,6 @@ def problem(tmp_path_factory):
     return d, Mesh(V * SCALE + OFFSET, F), V[:, 1] > 0.55
 
 
-def _run_to_end(s, node_id, **kw):
-    w = s.start(node_id, torch_threads=1, **kw)
-    ups = []
-    _wait(lambda: (ups.extend(w.poll()) or True) and not w.alive, 240)
-    ups.extend(w.poll())
-    assert w.error is None, (w.error, [u.message for u in ups if u.kind == "error"])
-    return w, ups
-
-
 def test_process_worker_matches_thread_worker(problem, tmp_path):
     """Same edit, same seed, one thread in both: the child's run is the thread's run, bit for bit,
     and the session's bookkeeping (session.json, result.npz) written in the parent is the same."""
@@ -87,7 +67,7 @@ def test_process_worker_matches_thread_worker(problem, tmp_path):
         s = Session(mesh, tmp_path / kind)
         e = s.new_edit("original", 0, selection=sel, guidance="target", target=str(d / "target.obj"),
                        epochs=6, overrides=FAST)
-        w, ups = _run_to_end(s, e.id, worker=kind)
+        w, ups = run_to_end(s, e.id, torch_threads=1, worker=kind)
         res[kind] = (s, e, w, ups)
     (st, et, wt, ut), (sp, ep, wp, up) = res["thread"], res["process"]
     assert isinstance(wp, ProcessRunWorker) and isinstance(wp.run, RunMirror)

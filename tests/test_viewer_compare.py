@@ -4,8 +4,6 @@ driven through the panel's buttons and checked against the session and by screen
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import trimesh
@@ -16,12 +14,9 @@ from app.compare import PALETTE, PREFIX, side_by_side_offsets
 from radmesh.mesh import Mesh, face_quality
 from radmesh.render import look_at
 from radmesh.session import Session
+from tests.edits import FAST, run_to_end
 from tests.shapes import bump_cap
 from tests.test_viewer import H, W, _click, _click_button, _tick, gl  # noqa: F401 - the GL fixture
-
-FAST = ["render.resolution=40", "render.views=2", "device=cpu", "remesh.every=3",
-        "remesh.init_iterations=2", "optim.lr=0.01", "seed=2"]
-
 
 def test_side_by_side_offsets_make_a_row_without_overlap():
     rng = np.random.default_rng(0)
@@ -52,17 +47,6 @@ def test_framing_camera_keeps_the_box_in_view(w, h):
     assert max(span[0] / w, span[1] / h) > 0.33
 
 
-def _run(session, nid):
-    w = session.start(nid, torch_threads=1)
-    t0 = time.perf_counter()
-    while w.alive:
-        w.poll()
-        time.sleep(0.02)
-        assert time.perf_counter() - t0 < 240, "edit did not finish"
-    w.poll()
-    assert w.error is None, w.error
-
-
 @pytest.fixture(scope="module")
 def tree(tmp_path_factory):
     """original -> edit-1 (bump), edit-2 (same region, a taller bump target), edit-1 -> edit-3."""
@@ -75,14 +59,14 @@ def tree(tmp_path_factory):
     sel = V[:, 1] > 0.55
     e1 = session.new_edit("original", 0, selection=sel, guidance="target", target=str(d / "t1.obj"), epochs=6,
                           overrides=FAST)
-    _run(session, e1.id)
+    run_to_end(session, e1.id, torch_threads=1)
     e2 = session.new_edit("original", 0, selection=sel, guidance="target", target=str(d / "t2.obj"), epochs=6,
                           overrides=FAST)
-    _run(session, e2.id)
+    run_to_end(session, e2.id, torch_threads=1)
     g1 = session.geometry(e1.id, -1)
     e3 = session.new_edit(e1.id, -1, selection=g1.vertices[:, 0] > 0.5, guidance="target",
                           target=str(d / "t2.obj"), epochs=3, overrides=FAST)
-    _run(session, e3.id)
+    run_to_end(session, e3.id, torch_threads=1)
     session.save()
     return d, session.directory, (e1.id, e2.id, e3.id)
 
