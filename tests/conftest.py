@@ -18,18 +18,14 @@ import numpy as np
 import pytest
 import trimesh
 
-
-def shared_dir() -> Path:
-    """The project's shared folder (benchmark meshes, research notes)."""
-    env = os.environ.get("RADMESH_SHARED")
-    return Path(env) if env else Path(__file__).parents[1].parent / "shared"
+from tests.machine import shared_dir, unavailable
 
 
 def bench_mesh(name: str) -> Path:
-    """Path of ``<shared>/bench/meshes/<name>``; skips the test if this machine lacks it."""
+    """Path of ``<shared>/bench/meshes/<name>``; :func:`unavailable` if this machine lacks it."""
     p = shared_dir() / "bench" / "meshes" / name
     if not p.exists():
-        pytest.skip(f"benchmark mesh {p} is not present on this machine (set RADMESH_SHARED)")
+        unavailable(f"benchmark mesh {p} is not present on this machine (set RADMESH_SHARED)")
     return p
 
 

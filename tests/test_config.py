@@ -385,7 +385,7 @@ def test_toml_text_round_trip_property(prompt, neg):
 
 
 def test_numpy_scalars_are_accepted():
-    np = pytest.importorskip("numpy")
+    import numpy as np
     c = RunConfig.preset("local").with_overrides({"epochs": np.int64(12), "deform.lam": np.float32(6.5),
                                                   "remesh.smooth": np.bool_(False)})
     assert c.epochs == 12 and type(c.epochs) is int

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import numpy as np
 import pytest
 import torch
@@ -90,11 +92,8 @@ def test_empty_prompt_and_bad_images_are_rejected(scorer):
 
 
 def test_vqa_says_why_it_is_not_computed():
-    try:
-        import t2v_metrics  # noqa: F401
+    if importlib.util.find_spec("t2v_metrics") is not None:   # the [test] extra never installs it
         pytest.skip("t2v_metrics is installed on this machine; the unavailable path cannot be exercised")
-    except ImportError:
-        pass
     with pytest.raises(GuidanceUnavailable, match="t2v_metrics"):
         load_vqa()
 

@@ -12,7 +12,9 @@ import pytest
 import torch
 import torch.nn.functional as Fn
 
-pytest.importorskip("diffusers", reason="the [text] extra (diffusers) is not installed on this machine")
+from tests.machine import require
+
+require("diffusers", "the [text] extra (diffusers) is not installed on this machine")
 
 from radmesh.errors import ConfigError, GuidanceUnavailable  # noqa: E402
 from radmesh.guidance import OPTION_NAMES, available_guidance, make_guidance  # noqa: E402

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("huggingface_hub", reason="the [text] extra is not installed on this machine")
+from tests.machine import require
+
+require("huggingface_hub", "the [text] extra is not installed on this machine")
 
 from radmesh.guidance.models import CATALOGUE, download_model, is_cached, list_models, models_main  # noqa: E402
 from radmesh.errors import GuidanceUnavailable  # noqa: E402
@@ -51,7 +53,6 @@ def test_download_refused_offline_with_instructions(capsys):
 
 
 def test_cuda_bench_tiny_path_runs(capsys, tmp_path):
-    pytest.importorskip("diffusers")
     path = Path(__file__).resolve().parents[1] / "bench" / "guidance_cuda_bench.py"
     spec = importlib.util.spec_from_file_location("guidance_cuda_bench", path)
     mod = importlib.util.module_from_spec(spec)

@@ -173,7 +173,7 @@ def test_area_weighted_normals_and_mean_edge_length():
     ref /= np.linalg.norm(ref, axis=1, keepdims=True)
     assert np.allclose(n, ref, atol=1e-14)
     assert np.all(np.einsum("ij,ij->i", n, V) > 0.99)  # outward on a sphere
-    igl = pytest.importorskip("igl")
+    import igl
     Vq = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]])
     Fq = np.array([[0, 1, 2], [1, 3, 2]])
     assert mean_edge_length(Vq, Fq) == pytest.approx((4 + math.sqrt(2)) / 5, abs=1e-15)
@@ -366,7 +366,7 @@ def test_volume_is_rigid_invariant_and_scales_cubically(h, seed, shift, scale):
 
 
 def test_inflate_and_volume_accept_tensors():
-    torch = pytest.importorskip("torch")
+    import torch
     V, F = _icosphere(2)
     sel = V[:, 1] > 0.2
     Vt = torch.tensor(V, dtype=torch.float64, requires_grad=True)

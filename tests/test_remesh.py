@@ -1,7 +1,6 @@
 """Tests for radmesh.remesh: the selection-restricted Botsch-Kobbelt remesher."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import igl
@@ -11,19 +10,15 @@ import pytest
 from radmesh.errors import MeshError
 from radmesh.remesh import RemeshResult, remesh
 from radmesh.remesh._topology import build_topology
+from tests.machine import shared_dir, unavailable
 
 
 # ----------------------------------------------------------------------------- helpers / fixtures
-def _shared() -> Path:
-    env = os.environ.get("RADMESH_SHARED")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared"
-
-
 @pytest.fixture(scope="module")
 def meshes_dir() -> Path:
-    d = _shared() / "bench" / "meshes"
+    d = shared_dir() / "bench" / "meshes"
     if not d.is_dir():
-        pytest.skip(f"shared benchmark meshes not found at {d} (set RADMESH_SHARED)")
+        unavailable(f"shared benchmark meshes not found at {d} (set RADMESH_SHARED)")
     return d
 
 
@@ -313,7 +308,7 @@ def test_smooth_false_and_zero_iterations():
 
 
 def test_attribute_shapes_and_tensor_input():
-    torch = pytest.importorskip("torch")
+    import torch
     V, F = icosphere(2)
     a1 = V[:, 0].copy()
     r = remesh(torch.tensor(V), torch.tensor(F), 0.15, attributes=a1)
@@ -399,7 +394,6 @@ def test_degenerate_face_raises():
 
 # ----------------------------------------------------------------------------- property test
 def test_random_selection_property():
-    hyp = pytest.importorskip("hypothesis")
     from hypothesis import given, settings, strategies as st
 
     V, F = icosphere(2)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +9,8 @@ import torch
 import trimesh
 
 
-def shared_dir() -> Path:
-    env = os.environ.get("RADMESH_SHARED")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared"
+#: Spot (CC0), shipped with the repository.
+SPOT = Path(__file__).resolve().parents[1] / "assets" / "spot.obj"
 
 
 def normalized(V: np.ndarray) -> np.ndarray:
@@ -22,7 +20,7 @@ def normalized(V: np.ndarray) -> np.ndarray:
 
 
 def spot() -> tuple[np.ndarray, np.ndarray]:
-    m = trimesh.load(shared_dir() / "assets" / "spot.obj", force="mesh", process=False)
+    m = trimesh.load(SPOT, force="mesh", process=False)
     m.merge_vertices()
     return normalized(m.vertices), np.asarray(m.faces, dtype=np.int64)
 

@@ -190,7 +190,7 @@ def test_boundary_vertices():
 
 
 def test_morphology_accepts_tensors_and_checks_inputs():
-    torch = pytest.importorskip("torch")
+    import torch
     V, F = _grid(8)
     sel = V[:, 0] >= 4
     assert np.array_equal(grow_selection(torch.from_numpy(F), torch.from_numpy(sel), 1),

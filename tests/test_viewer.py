@@ -16,6 +16,8 @@ import pytest
 import trimesh
 from matplotlib.path import Path as MplPath
 
+from tests.machine import unavailable
+
 REPO = Path(__file__).resolve().parents[1]
 SPOT = REPO / "assets" / "spot.obj"
 W, H = 1280, 1400
@@ -43,7 +45,7 @@ def _start_xvfb():
 @pytest.fixture(scope="session")
 def gl():
     """Polyscope initialised once: EGL first, else Xvfb + GLFW; skip only if neither comes up."""
-    ps = pytest.importorskip("polyscope")
+    import polyscope as ps
     from app.main import init_polyscope
 
     reasons, xvfb = [], None
@@ -57,7 +59,7 @@ def gl():
             init_polyscope("glfw")
         except Exception as e2:  # noqa: BLE001
             reasons.append(f"Xvfb/GLFW: {e2}")
-            pytest.skip("no OpenGL context: neither EGL nor Xvfb could be brought up (" + "; ".join(reasons) +
+            unavailable("no OpenGL context: neither EGL nor Xvfb could be brought up (" + "; ".join(reasons) +
                         "). Install libegl1 libgl1 libgl1-mesa-dri xvfb xauth.")
     ps.set_window_size(W, H)
     yield ps
@@ -299,7 +301,7 @@ def test_viewer_command_opens_with_the_default_backend(tmp_path):
     import shutil
 
     if shutil.which("Xvfb") is None:
-        pytest.skip("Xvfb is not installed (apt-get install xvfb)")
+        unavailable("Xvfb is not installed (apt-get install xvfb)")
     proc, r, display = _start_xvfb()
     try:
         env = dict(os.environ, DISPLAY=display)

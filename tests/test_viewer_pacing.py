@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from app.render_threads import lower_render_thread_priority
+from tests.machine import unavailable
 from tests.test_viewer import SPOT, gl  # noqa: F401 - the GL fixture
 
 
@@ -55,7 +56,7 @@ def test_viewer_lowers_llvmpipe_threads(gl, tmp_path):
     names = {int(t.name): (t / "comm").read_text().strip() for t in Path("/proc/self/task").iterdir()}
     lp = [tid for tid, n in names.items() if n.startswith("llvmpipe")]
     if not lp:
-        pytest.skip("this OpenGL driver has no llvmpipe threads (hardware GL)")
+        unavailable("this OpenGL driver has no llvmpipe threads (hardware GL; CI renders with Mesa llvmpipe)")
     ps.remove_everything()
     v = Viewer(SPOT, tmp_path / "s", ViewerOptions(render_thread_nice=12))
     v.attach()
@@ -98,8 +99,13 @@ def test_frame_period_follows_budgets(gl, tmp_path):
     assert v.refresh_interval == pytest.approx(max(o.mesh_refresh_s, 0.002 * (1 - o.render_budget) / o.render_budget))
     v.change_cost = 0.030
     assert v.refresh_interval == pytest.approx(0.030 * (1 - o.render_budget) / o.render_budget)
+    v.worker.paused = False
+    v._input_t = -1e9
+    v.opt = ViewerOptions(fps_running=2, min_fps_running=3)           # a cap below the floor: the cap wins
+    assert v.still_cost == 0.5 and v.frame_period() == pytest.approx(1 / 2)
+    v.opt = o
     v.worker = None
-    for bad in ({"frame_budget": 0}, {"min_fps_running": 40}, {"switch_interval": 0}, {"queue_size": 0},
+    for bad in ({"frame_budget": 0}, {"min_fps_running": 0}, {"switch_interval": 0}, {"queue_size": 0},
                 {"render_thread_nice": 30}):
         with pytest.raises(ValueError):
             ViewerOptions(**bad)
