@@ -87,7 +87,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         opts = ViewerOptions(fps=a.fps, fps_running=a.fps_running, frame_budget=a.frame_budget,
-                             min_fps_running=min(ViewerOptions.min_fps_running, a.fps_running),
                              mesh_refresh_s=a.refresh_ms / 1e3, **({"worker": a.worker} if a.worker else {}))
     except ValueError as e:
         print(f"radmesh-viewer: {e}", file=sys.stderr)

@@ -15,7 +15,7 @@ class ViewerOptions:
     the user interacts (mouse, wheel, keys or an active widget within the last ``interact_s``
     seconds); otherwise frames are spaced so drawing them takes at most ``frame_budget`` of the
     wall time (the draw cost of a still frame is measured by :meth:`Viewer.tick`), but never fewer
-    than ``min_fps_running`` a second. On a GPU that is ``fps_running``; under llvmpipe 3-5 fps.
+    than ``min_fps_running`` a second (nor more than ``fps_running``). On a GPU that is ``fps_running``; under llvmpipe 3-5 fps.
 
     Live mesh: while a run streams, the shown mesh and layers are updated every epoch unless
     re-drawing the changed scene (measured: ``Viewer.change_cost``) would take more than
@@ -60,8 +60,6 @@ class ViewerOptions:
     def __post_init__(self) -> None:
         if self.fps <= 0 or self.fps_running <= 0 or self.min_fps_running <= 0:
             raise ValueError("fps, fps_running and min_fps_running must be positive")
-        if self.min_fps_running > self.fps_running:
-            raise ValueError("min_fps_running must not exceed fps_running")
         if not 0 < self.frame_budget <= 1:
             raise ValueError("frame_budget must be in (0, 1]")
         if self.interact_s < 0:
