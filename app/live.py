@@ -59,7 +59,9 @@ class LiveDisplay:
         if self._pending is not None and (force or w is None or not w.alive
                                           or time.perf_counter() - self._scene_t >= self.refresh_interval):
             self._apply_pending()
-        if ups and self.live and self.session is not None and self.node_id == self.worker_node:
+        # the timeline grows only at a snapshot or the end (it reads the session folder: not every frame)
+        grew = any(u.snapshot is not None or u.kind in ("started", "stopped", "done") for u in ups)
+        if grew and self.live and self.session is not None and self.node_id == self.worker_node:
             self.tl_index = max(0, len(self.session.timeline(self.node_id)) - 1)
         return len(ups)
 
@@ -142,7 +144,8 @@ class LiveDisplay:
             return 1.0 / o.fps
         if self.interacting:
             return 1.0 / o.fps_running
-        return min(1.0 / o.min_fps_running, max(1.0 / o.fps_running, self.still_cost / o.frame_budget))
+        # the cap wins over the floor (a floor above the cap is just the cap)
+        return max(1.0 / o.fps_running, min(1.0 / o.min_fps_running, self.still_cost / o.frame_budget))
 
     def tick(self) -> float:
         """One frame (main thread). Measures it: the median still frame gives ``still_cost``, a
