@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 
 from app.scene import LAYER_SELECTION, LAYER_TEXTURE, MESH, PANEL_W
-from app.selection_ops import load_selection, save_selection
 from radmesh.errors import RadmeshError
+from radmesh.selection import load_selection, save_selection
 
 
 class Panels:
@@ -140,14 +140,15 @@ class Panels:
         _, self.npy_text = psim.InputText(".npy", self.npy_text)
         if self._button(psim, "Save selection"):
             try:
-                save_selection(self.npy_text, self.selection)
-                self.status = f"saved {self.npy_text}"
-            except OSError as e:
+                p = save_selection(self.npy_text, self.selection)
+                self.status = f"saved {int(self.selection.sum())} selected vertices to {p}"
+            except (OSError, RadmeshError) as e:
                 self.error(f"cannot save selection: {e}")
         psim.SameLine()
         if self._button(psim, "Load selection"):
             try:
-                self.set_selection(load_selection(self.npy_text, len(self.V)))
+                self.set_selection(load_selection(self.npy_text, len(self.V), require_nonempty=False))
+                self.status = f"loaded {self.npy_text}: {int(self.selection.sum())} vertices selected"
             except RadmeshError as e:
                 self.error(str(e))
 

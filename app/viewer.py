@@ -29,8 +29,9 @@ from app.options import ViewerOptions
 from app.panels import Panels
 from app.render_threads import lower_render_thread_priority
 from app.scene import CORR, LAYER_SELECTION, MESH
-from app.selection_ops import grow_geodesic, grow_rings
+from app.selection_ops import grow_geodesic
 from radmesh.errors import RadmeshError
+from radmesh.selection import grow_selection
 from radmesh.session import RunWorker, Session
 
 __all__ = ["Viewer", "ViewerOptions"]
@@ -291,12 +292,14 @@ class Viewer(Panels, LayersView, LiveDisplay):
         return idx
 
     def grow(self) -> None:
-        seeds = self.selection if self.selection.any() else (np.array([self.seed]) if self.seed is not None else None)
-        if seeds is None:
+        seeds = self.selection.copy()
+        if not seeds.any() and self.seed is not None:
+            seeds[self.seed] = True
+        if not seeds.any():
             self.error("pick a seed vertex (enable 'Click to pick seed' and click the mesh) or lasso first")
             return
         if self.grow_mode == 0:
-            sel = grow_rings(self.F, len(self.V), seeds, self.grow_rings)
+            sel = grow_selection(self.F, seeds, self.grow_rings)
         else:
             scale = float(np.ptp(self.V, axis=0).max())
             sel = grow_geodesic(self.V, self.F, seeds, self.grow_radius * scale)
