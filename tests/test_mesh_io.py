@@ -30,8 +30,8 @@ def test_obj_uv_seam_welded_with_map(tmp_path: Path):
     m = load_mesh(p, check=False)
     np.testing.assert_array_equal(m.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
     np.testing.assert_array_equal(m.faces, [[0, 1, 2], [1, 3, 2]])
-    # vertex 1 was split by trimesh (two UVs); both copies map to welded vertex 1
-    assert m.input_vertex_index.tolist() == [0, 1, 1, 2, 3]
+    # trimesh splits vertex 1 (two UVs); the map numbers the file's four `v` lines
+    assert m.input_vertex_index.tolist() == [0, 1, 2, 3]
     np.testing.assert_array_equal(m.corner_uvs[0], [[0, 0], [1, 0], [0, 1]])
     np.testing.assert_array_equal(m.corner_uvs[1], [[0.5, 0.5], [1, 1], [0, 1]])
     assert m.source_path == p

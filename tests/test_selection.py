@@ -196,8 +196,8 @@ def test_morphology_accepts_tensors_and_checks_inputs():
     assert np.array_equal(grow_selection(torch.from_numpy(F), torch.from_numpy(sel), 1),
                           grow_selection(F, sel, 1))
     with pytest.raises(SelectionError, match="has 3 entries but the mesh"):
-        from radmesh.selection import _check_mask
-        _check_mask(np.ones(3, bool), 4)
+        from radmesh.selection import selection_mask
+        selection_mask(np.ones(3, bool), 4)
     with pytest.raises(ValueError, match="rings must be >= 0"):
         grow_selection(F, sel, -1)
     with pytest.raises(ValueError, match="faces index vertices outside"):

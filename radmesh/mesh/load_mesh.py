@@ -34,6 +34,35 @@ def weld_vertices(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.sort(first).astype(np.int64), rank[inverse]
 
 
+def _obj_positions(path: Path) -> np.ndarray | None:
+    """The positions of an OBJ's ``v`` lines, in the file's order, or None when a line has fewer
+    than three coordinates (the file is then not numbered by this reader)."""
+    rows: list[list[float]] = []
+    try:
+        with open(path, "rb") as fh:
+            for line in fh:
+                line = line.lstrip()
+                if line[:2] not in (b"v ", b"v\t"):
+                    continue
+                parts = line.split()
+                if len(parts) < 4:
+                    return None
+                rows.append([float(parts[1]), float(parts[2]), float(parts[3])])
+    except (OSError, ValueError):
+        return None
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+
+
+def _index_by_position(P: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """For every row of ``P (n,3)``, the row of ``V (m,3)`` (unique rows) with exactly the same
+    coordinates, or −1 where there is none. Returns ``(n,) int64``."""
+    _, inverse = np.unique(np.concatenate([V, P]), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    slot = np.full(int(inverse.max()) + 1, -1, dtype=np.int64)
+    slot[inverse[:len(V)]] = np.arange(len(V))
+    return slot[inverse[len(V):]]
+
+
 def _texture_from_mtl(path: Path) -> Path | None:
     try:
         lines = path.read_text(errors="replace").splitlines()
@@ -88,9 +117,11 @@ def _ply_attributes(tm) -> dict[str, np.ndarray]:
 def load_mesh(path, *, check: bool = True) -> Mesh:
     """Load a triangle mesh through trimesh, keeping corner UVs and per-vertex attributes.
 
-    Vertices with identical coordinates (e.g. OBJ UV seams, which trimesh splits) are welded;
-    ``Mesh.input_vertex_index`` maps every loaded vertex to its welded index, and vertices used by
-    no face are dropped (mapped to −1). Polygons are fan-triangulated by trimesh.
+    Vertices with identical coordinates (duplicates in the file, or OBJ UV seams, which trimesh
+    splits) are welded, and vertices used by no face are dropped. ``Mesh.input_vertex_index`` maps
+    every vertex as numbered in the file (an OBJ's ``v`` lines, a PLY/OFF vertex list, STL facet
+    corners) to its welded index, or −1 for a dropped one; selections are read through it (see
+    :func:`radmesh.selection.load_selection`). Polygons are fan-triangulated by trimesh.
 
     Parameters
     ----------
@@ -168,6 +199,14 @@ def load_mesh(path, *, check: bool = True) -> Mesh:
         F = index[F_in]
     V = V_in[keep]
     attrs = {k: a[keep] for k, a in attrs.items()}
+    if suffix == ".obj":
+        # trimesh renumbers OBJ vertices (it splits UV seams and drops unused ones); number them
+        # as the file's `v` lines instead, each mapped to the welded vertex at its position
+        P = _obj_positions(path)
+        if P is not None:
+            by_file = _index_by_position(P, V)
+            if np.array_equal(np.unique(by_file[by_file >= 0]), np.arange(len(V))):
+                index = by_file
 
     if check:
         bad = degenerate_faces(V, F)

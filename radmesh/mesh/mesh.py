@@ -26,8 +26,9 @@ class Mesh:
     source_path : Path or None
         The file it was loaded from.
     input_vertex_index : (V_in,) int64 or None
-        For every vertex as read from the file (trimesh's order, where OBJ UV seams are split),
-        its index in ``vertices`` after welding, or −1 if it was dropped (unreferenced).
+        For every vertex as numbered in the file (an OBJ's ``v`` lines), its index in
+        ``vertices`` after welding duplicates, or −1 if it was dropped (used by no face).
+        None means the file's numbering is ``vertices``' own.
     texture_path : Path or None
         The diffuse texture named by the OBJ material (``map_Kd``), if any.
 
@@ -79,6 +80,44 @@ class Mesh:
     def n_faces(self) -> int:
         """Number of faces F."""
         return int(len(self.faces))
+
+    @property
+    def n_file_vertices(self) -> int:
+        """Number of vertices as numbered in the file (``len(input_vertex_index)``; V without a
+        weld map)."""
+        return self.n_vertices if self.input_vertex_index is None else int(len(self.input_vertex_index))
+
+    @property
+    def welded_duplicates(self) -> int:
+        """How many of the file's vertices were merged into another one at the same position."""
+        if self.input_vertex_index is None:
+            return 0
+        return int((self.input_vertex_index >= 0).sum()) - self.n_vertices
+
+    def weld_note(self) -> str | None:
+        """One line saying that duplicate (or unused) vertices of the file were merged (dropped),
+        for the CLI and viewer to print once after loading; None when the numbering is the file's.
+
+        Example
+        -------
+        >>> Mesh(np.eye(3), np.array([[0, 1, 2]]), input_vertex_index=np.array([0, 1, 2, 0])).weld_note()
+        "welded 1 duplicate vertex: the file's 4 vertices are 3 here; selections still number the file's vertices"
+        """
+        n_in = self.n_file_vertices
+        if self.input_vertex_index is None or (n_in == self.n_vertices and np.array_equal(
+                self.input_vertex_index, np.arange(n_in))):
+            return None
+        parts = []
+        d = self.welded_duplicates
+        if d:
+            parts.append(f"welded {d} duplicate vert{'ex' if d == 1 else 'ices'}")
+        unused = int((self.input_vertex_index < 0).sum())
+        if unused:
+            parts.append(f"dropped {unused} vert{'ex' if unused == 1 else 'ices'} used by no face")
+        if not parts:
+            parts.append("renumbered the vertices")
+        return (f"{' and '.join(parts)}: the file's {n_in} vertices are {self.n_vertices} here; "
+                f"selections still number the file's vertices")
 
     def copy(self) -> "Mesh":
         """A deep copy."""
