@@ -45,10 +45,10 @@ import numpy as np
 
 from radmesh.errors import RunError
 from radmesh.run.types import Snapshot
-from radmesh.session.worker import AT_REMESH, EVERY_EPOCH, PERIODIC, RunWorker, Update, _ConsumerSide
+from radmesh.session.worker import (AT_REMESH, EVERY_EPOCH, FINAL, PERIODIC, RunWorker, Update, _ConsumerSide,
+                                    put_with_backpressure)
 
 _ALL = (*EVERY_EPOCH, *PERIODIC, *AT_REMESH)
-_FINAL = ("stopped", "done", "error")
 
 
 @dataclass
@@ -165,29 +165,8 @@ class _ChildQueue:
         return self.q.get_nowait()
 
 
-#: Seconds a live frame waits on a full queue after Stop before it is dropped (a GUI that still
-#: drains, at >= 2 frames a second, loses none; one that is gone delays Stop by a few of these).
-STOP_PATIENCE = 0.5
-
-
 class _ChildWorker(RunWorker):
     """The thread worker's loop, run on the child's main thread with mp events and queue."""
-
-    def _put_blocking(self, u: Update) -> None:
-        t0 = time.perf_counter()
-        while True:
-            try:
-                self.updates.put(u, timeout=0.05)
-                return
-            except queue.Full:
-                if not self._stop.is_set() or time.perf_counter() - t0 <= STOP_PATIENCE:
-                    continue
-                if u.kind == "epoch":
-                    return      # the parent is not draining: drop live frames, never block Stop
-                try:            # make room for the final message: drop the oldest live frame
-                    self.updates.get_nowait()
-                except queue.Empty:
-                    pass
 
     def __post_init__(self) -> None:
         self.hook: Any = None
@@ -342,19 +321,7 @@ class ProcessRunWorker(_ConsumerSide):
 
     # ---- the receiver thread (parent) ------------------------------------------------------------
     def _forward(self, u: Update) -> None:
-        t0 = time.perf_counter()
-        while True:
-            try:
-                self.updates.put(u, timeout=0.05)
-                return
-            except queue.Full:
-                if self._local_stop.is_set() and u.kind == "epoch" and time.perf_counter() - t0 > STOP_PATIENCE:
-                    return      # stopping and nobody drains: drop live frames, never block Stop
-                if self._local_stop.is_set() or u.kind in _FINAL:
-                    try:        # make room for the final message: drop the oldest live frame
-                        self.updates.get_nowait()
-                    except queue.Empty:
-                        pass
+        put_with_backpressure(self.updates, u, self._local_stop.is_set)
 
     def _hook(self, fn: Callable[..., None] | None, *args: Any) -> None:
         if fn is None:
@@ -391,7 +358,7 @@ class ProcessRunWorker(_ConsumerSide):
                 m.apply(state)
             if u.snapshot is not None:
                 self._hook(self.on_snapshot, m, u.snapshot)
-        if u.kind in _FINAL:
+        if u.kind in FINAL:
             if m is not None and state is not None:
                 m.apply(state)
             if u.kind == "error":
@@ -430,7 +397,7 @@ class ProcessRunWorker(_ConsumerSide):
                 _, u, stats, state = msg
                 started = started or u.kind == "started"
                 self._handle(u, stats, state)
-                if u.kind in _FINAL:
+                if u.kind in FINAL:
                     break
             self._proc.join(10.0)
             if self._proc.is_alive():

@@ -32,6 +32,68 @@ PERIODIC = ("scale", "rotation_angle", "face_quality")
 AT_REMESH = ("selection", "face_origin", "preserved")
 
 
+#: Kinds after which a worker sends nothing more.
+FINAL = ("stopped", "done", "error")
+#: Seconds an update waits on a full queue once Stop was asked (or, for a final update, at all)
+#: before the queue gives way: a live frame is dropped, a final update drops the oldest queued one.
+#: A GUI that still drains (at >= 2 frames a second) loses nothing; one that is gone delays Stop
+#: or the end of a run by a few of these.
+STOP_PATIENCE = 0.5
+
+
+def put_with_backpressure(q: Any, u: "Update", stopping: Callable[[], bool],
+                          patience: float = STOP_PATIENCE) -> bool:
+    """Put ``u`` on the bounded queue ``q``, waiting while it is full (backpressure).
+
+    Every producer of updates goes through this one rule: a live update waits as long as the
+    consumer drains, unless Stop was asked (``stopping()``) and the queue stayed full for
+    ``patience`` seconds since then, when it is dropped; a final update (:data:`FINAL`, or any
+    update but an epoch while stopping) waits ``patience`` seconds, then drops the oldest queued
+    update to make room, so that neither Stop nor the end of a run can deadlock on a consumer that
+    has gone.
+
+    Parameters
+    ----------
+    q : a bounded queue with ``put(item, timeout=...)`` raising :class:`queue.Full` and
+        ``get_nowait()`` raising :class:`queue.Empty` (``queue.Queue`` or ``multiprocessing.Queue``).
+    u : the update. stopping : whether Stop was asked. patience : seconds (see above).
+
+    Returns
+    -------
+    bool: True if ``u`` was queued, False if it was dropped.
+
+    Example
+    -------
+    >>> q = queue.Queue(maxsize=1)
+    >>> put_with_backpressure(q, Update("epoch", 1), lambda: True, patience=0.0)
+    True
+    >>> put_with_backpressure(q, Update("epoch", 2), lambda: True, patience=0.0)
+    False
+    >>> put_with_backpressure(q, Update("done", 2), lambda: True, patience=0.0), q.get_nowait().kind
+    (True, 'done')
+    """
+    since: float | None = None
+    while True:
+        try:
+            q.put(u, timeout=0.05)
+            return True
+        except queue.Full:
+            stop = stopping()
+            if not (stop or u.kind in FINAL):
+                since = None
+                continue                      # backpressure: the consumer sets the pace
+            now = time.perf_counter()
+            since = now if since is None else since
+            if now - since < patience:
+                continue
+            if u.kind == "epoch":
+                return False                  # stopping and nobody drains: drop live frames
+            try:                              # make room for the final message: drop the oldest
+                q.get_nowait()
+            except queue.Empty:
+                pass
+
+
 @dataclass
 class Update:
     """One message from the worker.
@@ -211,24 +273,9 @@ class RunWorker(_ConsumerSide):
     def _put(self, u: Update) -> None:
         t = time.perf_counter()
         try:
-            self._put_blocking(u)
+            put_with_backpressure(self.updates, u, self._stop.is_set)
         finally:
             self.put_seconds += time.perf_counter() - t
-
-    def _put_blocking(self, u: Update) -> None:
-        while True:
-            try:
-                self.updates.put(u, timeout=0.05)
-                return
-            except queue.Full:
-                if self._stop.is_set() and u.kind == "epoch":
-                    return      # the GUI is gone or stopping: drop live frames, never block Stop
-                if self._stop.is_set():
-                    # make room for the final message: drop the oldest live frame
-                    try:
-                        self.updates.get_nowait()
-                    except queue.Empty:
-                        pass
 
     def _layers(self, run: Any, full: bool, periodic: bool = False,
                 snapshot: Snapshot | None = None) -> tuple[dict | None, float]:
