@@ -17,26 +17,12 @@ from radmesh.deform.procrustes import procrustes_rotations, procrustes_svd
 from radmesh.deform.rhs import transform_rhs
 from radmesh.deform.scale_clamp import ScaleClamp
 from radmesh.deform.solver import SPDSolver, SymmetricSolve
-from radmesh.errors import ConfigError, MeshError, SelectionError
+from radmesh.errors import ConfigError, MeshError
 from radmesh.mesh._arrays import as_faces, as_vertices, format_indices
+from radmesh.selection import selection_mask
 
 ROTATIONS = ("official", "textbook")
 REST_TOL = 1e-6
-
-
-def _as_selection(selection: Any, n: int) -> np.ndarray:
-    if selection is None:
-        return np.ones(n, dtype=bool)
-    if isinstance(selection, torch.Tensor):
-        selection = selection.detach().cpu().numpy()
-    s = np.asarray(selection)
-    if s.shape != (n,):
-        raise SelectionError(f"selection must be a bool mask of shape ({n},), got shape {s.shape}")
-    if s.dtype != bool:
-        if not np.all((s == 0) | (s == 1)):
-            raise SelectionError("selection must be a bool mask (or 0/1 values)")
-        s = s.astype(bool)
-    return s.copy()
 
 
 class Deformer:
@@ -104,7 +90,7 @@ class Deformer:
         if m == 0:
             raise MeshError("cannot build a deformer for a mesh without faces")
         self.n_vertices, self.n_faces = n, m
-        sel = _as_selection(selection, n)
+        sel = selection_mask(selection, n)
 
         # ---- per-face geometry: edge k is opposite corner k ----
         d, l2, cr, area = face_geometry(V, F)       # (m,3,3) edge vectors, (v1-v0) x (v2-v0)

@@ -21,12 +21,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from radmesh.errors import MeshError, RunError, SelectionError
+from radmesh.errors import MeshError, RunError
 from radmesh.run.adam import Adam
 from radmesh.run.state import (blob_tensor, history_from_json, history_json, read_state,
                                snapshot_files, tensor_blob, write_state)
 from radmesh.run.types import EpochInfo, Snapshot
 from radmesh.schedule import Schedule
+from radmesh.selection import selection_mask
 
 
 def resolve_device(name: str) -> torch.device:
@@ -60,25 +61,6 @@ def _mesh_arrays(mesh: Any) -> tuple[np.ndarray, np.ndarray, str | None]:
     return V, F, (str(src) if src is not None else None)
 
 
-def _selection_mask(selection: Any, n: int) -> np.ndarray:
-    if selection is None:
-        return np.ones(n, dtype=bool)
-    sel = np.asarray(selection)
-    if sel.dtype != bool:
-        if sel.ndim == 1 and sel.shape[0] == n and np.isin(sel, (0, 1)).all():
-            sel = sel.astype(bool)
-        else:
-            raise SelectionError(f"the selection must be a bool mask of length {n} (one per vertex), "
-                                 f"got dtype {sel.dtype} and shape {sel.shape}")
-    if sel.shape != (n,):
-        raise SelectionError(f"the selection has {sel.shape[0] if sel.ndim else 0} entries but the mesh "
-                             f"has {n} vertices")
-    if not sel.any():
-        raise SelectionError("the selection is empty: select at least one region to deform, or pass no "
-                             "selection for a global deformation")
-    return sel.copy()
-
-
 class Run:
     """One remesh-aware optimization. See the module docstring for the loop.
 
@@ -101,7 +83,7 @@ class Run:
         config.validate()
         self._setup(config, guidance, out_dir)
         V, F, self.source_path = _mesh_arrays(mesh)
-        sel = _selection_mask(selection, len(V))
+        sel = selection_mask(selection, len(V), require_nonempty=True)
         if normalization is None:
             Vn, self.normalization = normalize(V)
             Vn = np.asarray(Vn, dtype=np.float64)
