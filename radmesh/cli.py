@@ -1,4 +1,4 @@
-"""The ``radmesh`` command line: ``run``, ``resume``, ``eval`` and ``models``.
+"""The ``radmesh`` command line: ``run``, ``resume``, ``eval``, ``models`` and ``batch``.
 
 Examples::
 
@@ -8,6 +8,7 @@ Examples::
     radmesh resume runs/wings
     radmesh eval runs/wings --json
     radmesh models list
+    radmesh batch jobs.toml --out sweeps/table1
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ def _run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prompt", default=None, help="text prompt (csd / sds guidance)")
     p.add_argument("--negative", default=None, help="negative prompt")
     p.add_argument("--select", "--selection", dest="select", default=None,
-                   help="vertex selection: .npy bool mask or int indices, or a text file of vertex indices; "
-                        "omit for a global deformation")
+                   help="vertex selection: .npy bool mask or int indices, or a text file of vertex indices, "
+                        "numbered as in the mesh file; omit for a global deformation")
     p.add_argument("--preset", choices=["local", "global"], default=None,
                    help="the paper's hyperparameters (default: local with a selection, global without)")
     p.add_argument("--guidance", choices=["csd", "sds", "target"], default=None, help="guidance backend")
@@ -73,54 +74,115 @@ def _build_config(a: argparse.Namespace, has_selection: bool):
 
 
 def _drive(run, quiet: bool) -> int:
-    """Step a run to the end with a progress bar; Ctrl-C writes a checkpoint and exits 130."""
+    """Step a run to the end with a progress bar, then finish it.
+
+    A first Ctrl-C lets the current epoch end, a second discards it (``Run.step`` rolls back);
+    either way a checkpoint between two epochs is written and the exit status is 130."""
+    import signal
+    import threading
+
     from tqdm import tqdm
 
+    presses = [0]
+
+    def on_sigint(signum, frame):
+        presses[0] += 1
+        if presses[0] == 1:
+            print(f"\nstopping after epoch {run.epoch + 1} (Ctrl-C again to discard it)", file=sys.stderr)
+        elif presses[0] == 2:
+            raise KeyboardInterrupt
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_sigint) if main_thread else None
     bar = tqdm(total=run.total_epochs, initial=run.epoch, disable=quiet, unit="epoch", dynamic_ncols=True)
     try:
-        while not run.done:
-            info = run.step()
-            bar.update(1)
-            bar.set_postfix(loss=f"{info.loss:.4g}", faces=info.faces, remeshes=run.remesh_count)
-    except KeyboardInterrupt:
+        try:
+            while not run.done and not presses[0]:
+                info = run.step()
+                bar.update(1)
+                bar.set_postfix(loss=f"{info.loss:.4g}", faces=info.faces, remeshes=run.remesh_count)
+        except KeyboardInterrupt:
+            pass  # the interrupted epoch was rolled back
+        presses[0] = 2  # from here on, Ctrl-C is ignored: the checkpoint or outputs get written whole
         bar.close()
-        path = run.save()
-        print(f"\ninterrupted at epoch {run.epoch}: checkpoint written to {path}. "
-              f"Continue with: radmesh resume {run.out_dir}", file=sys.stderr)
-        return 130
-    bar.close()
-    summary = run.finish()
+        if not run.done:
+            path = run.save()
+            print(f"\ninterrupted at epoch {run.epoch}: checkpoint written to {path}. "
+                  f"Continue with: radmesh resume {run.out_dir}", file=sys.stderr)
+            return 130
+        summary = run.finish()
+    finally:
+        bar.close()
+        run.close()
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
     print(f"done: {summary['epochs']} epochs, {summary['faces']} faces, FQ mean {summary['fq_mean']:.3f} "
           f"(min {summary['fq_min']:.3f}); outputs in {run.out_dir}")
     return 0
 
 
-def cmd_run(a: argparse.Namespace) -> int:
-    from radmesh.guidance import make_guidance
+def run_inputs(a: argparse.Namespace):
+    """The mesh, selection and config of ``radmesh run`` for parsed arguments ``a`` (the fields of
+    the ``run`` parser: mesh, select, preset, config, prompt, negative, guidance, target, epochs,
+    seed, device, overrides). ``radmesh batch`` builds each job's run with it too.
+
+    Returns
+    -------
+    mesh : radmesh.mesh.Mesh
+    selection : (V,) bool or None
+    config : radmesh.config.RunConfig, validated.
+    """
     from radmesh.mesh import load_mesh
-    from radmesh.run import Run
     from radmesh.selection import load_selection
 
     mesh = load_mesh(a.mesh)
-    sel = load_selection(a.select, len(mesh.vertices)) if a.select else None
-    cfg = _build_config(a, sel is not None and not sel.all())
+    note = mesh.weld_note()
+    if note:
+        print(f"{a.mesh}: {note}", file=sys.stderr)
+    sel = load_selection(a.select, mesh) if a.select else None
+    return mesh, sel, _build_config(a, sel is not None and not sel.all())
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    from radmesh.guidance import make_guidance
+    from radmesh.run import Run
+    from radmesh.run.lock import RunLock
+    from radmesh.run.schema import snapshot_files
+
+    mesh, sel, cfg = run_inputs(a)
     guidance = make_guidance(cfg.guidance.kind, **cfg.guidance_options())
     out = Path(a.out)
-    if (out / "snapshots").is_dir() and any((out / "snapshots").iterdir()):
-        print(f"error: {out} already holds a run; continue it with `radmesh resume {out}` or choose "
-              "another --out", file=sys.stderr)
-        return 2
-    if not a.quiet:
-        print(f"preprocessing {a.mesh} ({len(mesh.faces)} faces): normalize, inflate, initial remesh ...",
-              file=sys.stderr)
-    run = Run(mesh, sel, cfg, guidance, out_dir=out)
-    return _drive(run, a.quiet)
+    with RunLock(_out_folder(out)) as lock:
+        if snapshot_files(out):
+            print(f"error: {out} already holds a run; continue it with `radmesh resume {out}` or choose "
+                  "another --out", file=sys.stderr)
+            return 2
+        if not a.quiet:
+            print(f"preprocessing {a.mesh} ({len(mesh.faces)} faces): normalize, inflate, initial remesh ...",
+                  file=sys.stderr)
+        run = Run(mesh, sel, cfg, guidance, out_dir=out, lock=lock)
+        return _drive(run, a.quiet)
+
+
+def _out_folder(out: Path) -> Path:
+    """``out`` if it can be a run folder; else a clear ``RunError`` (a file in the way)."""
+    from radmesh.errors import RunError
+
+    for p in (out, *out.parents):
+        if p.exists() and not p.is_dir():
+            raise RunError(f"--out {out}: {p} is a file, not a folder; choose another --out")
+        if p.exists():
+            break
+    return out
 
 
 def cmd_resume(a: argparse.Namespace) -> int:
     from radmesh.run import Run
 
     run = Run.resume(a.dir)
+    for path, why in run.skipped:
+        print(f"warning: skipped the damaged {path.name.removesuffix('.damaged')} ({why}); kept as {path}",
+              file=sys.stderr)
     if run.done:
         run.finish()
         print(f"{a.dir} is already finished ({run.epoch} epochs); outputs refreshed")
@@ -141,6 +203,10 @@ def main(argv: list[str] | None = None) -> int:
         from radmesh.guidance.models import models_main
 
         return _guard(lambda: models_main(argv[1:]))
+    if argv and argv[0] == "batch":
+        from radmesh.batch.cli import batch_main
+
+        return _guard(lambda: batch_main(argv[1:]))
     ap = argparse.ArgumentParser(prog="radmesh", description="Remesh-aware, text-guided mesh deformation.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     _run_parser(sub)
@@ -149,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     _common_flags(r)
     sub.add_parser("eval", help="metrics and reports for run folders or meshes (radmesh eval -h)")
     sub.add_parser("models", help="list or download guidance model weights (radmesh models -h)")
+    sub.add_parser("batch", help="sweeps of many runs on Ray, resumable, with one results table (radmesh batch -h)")
     a = ap.parse_args(argv)
     if a.threads > 0:
         import torch

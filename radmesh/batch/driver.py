@@ -1,0 +1,442 @@
+"""The driver of ``radmesh batch``: validate the jobs, start or join a Ray cluster, run each job as
+a Ray task, show one progress line, bring the run folders home, and keep the sweep's manifest.
+
+The sweep folder ``OUT`` holds one run folder per job, ``OUT/<id>/`` (the layout of
+``radmesh run``), the manifest ``OUT/batch.json`` (each job's settings, status, error and
+metrics), the event log ``OUT/batch.log`` and the results (``results.md``, ``results.csv``,
+``gallery.html``; see ``radmesh.batch.results``).
+
+Faults. A task whose worker process (or node) dies is retried by Ray up to ``max_retries`` times;
+the retry finds the run's snapshots and resumes from the last one. A run that fails on its own
+(a bad mesh, a NaN stop) is recorded as failed with its message and is not retried; the others go
+on. Running the same sweep again skips the finished runs and resumes the others. The driver holds
+the lock of ``OUT`` and every run holds the lock of its own folder, so nothing ever runs twice
+into one folder.
+
+Example
+-------
+>>> from radmesh.batch import BatchOptions, load_jobs, run_batch
+>>> report = run_batch(load_jobs("jobs.toml"), BatchOptions(out="sweeps/t1"))   # doctest: +SKIP
+>>> report.counts                                                              # doctest: +SKIP
+{'done': 4, 'failed': 0, 'skipped': 0}
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from radmesh.batch.jobs import Job, JobsError, validate_jobs
+from radmesh.batch.worker import run_finished
+from radmesh.errors import ConfigError, RadmeshError
+
+#: The manifest's file name and format tag.
+MANIFEST = "batch.json"
+FORMAT = "radmesh-batch/1"
+
+
+class BatchUnavailable(RadmeshError, RuntimeError):
+    """Ray (the ``[batch]`` extra) is not installed, or the cluster cannot run the sweep."""
+
+
+def require_ray() -> Any:
+    """Import Ray, or raise ``BatchUnavailable`` saying which extra to install."""
+    try:
+        import ray
+    except ImportError:
+        raise BatchUnavailable("radmesh batch runs on Ray, which is not installed: "
+                               "pip install 'radmesh[batch]' (or pip install 'ray[default]')") from None
+    return ray
+
+
+@dataclass
+class BatchOptions:
+    """How a sweep runs.
+
+    Parameters
+    ----------
+    out : the sweep folder.
+    address : a Ray cluster to join (``"auto"``, ``"ray://host:10001"``, ``"host:6379"``); None
+        starts a local Ray on this machine (or uses the one this process already started).
+    gpus_per_run : GPUs per run; None: 1 when the cluster has GPUs, else 0.
+    cpus_per_run : CPUs per run; on CPU workers torch runs with this many threads.
+    max_retries : retries of a run whose worker or node died (each resumes from its snapshot).
+    shared_fs : the workers write into ``out`` directly. False: each run writes to ``scratch`` on
+        its worker and the finished folder comes back through Ray's object store.
+    scratch : the workers' local folder without a shared filesystem (default: the temp folder).
+    num_cpus : CPUs of a local Ray started here (default: all of them).
+    vqa : also try the VQA score in the results.
+    eval_device : torch device of the CLIP / VQA scorers.
+    quiet : no progress line.
+    poll : seconds between progress updates.
+    """
+
+    out: str | Path
+    address: str | None = None
+    gpus_per_run: float | None = None
+    cpus_per_run: float = 1
+    max_retries: int = 2
+    shared_fs: bool = True
+    scratch: str | Path | None = None
+    num_cpus: int | None = None
+    vqa: bool = False
+    eval_device: str = "cpu"
+    quiet: bool = False
+    poll: float = 0.25
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out)
+        if not (self.cpus_per_run > 0 and math.isfinite(self.cpus_per_run)):
+            raise ConfigError(f"--cpus-per-run must be a positive number, got {self.cpus_per_run}")
+        if self.gpus_per_run is not None and not (self.gpus_per_run >= 0 and math.isfinite(self.gpus_per_run)):
+            raise ConfigError(f"--gpus-per-run must be a number >= 0, got {self.gpus_per_run}")
+        if int(self.max_retries) != self.max_retries or self.max_retries < 0:
+            raise ConfigError(f"--max-retries must be an integer >= 0, got {self.max_retries}")
+        if self.num_cpus is not None and self.num_cpus < 1:
+            raise ConfigError(f"--num-cpus must be >= 1, got {self.num_cpus}")
+        if not self.poll > 0:
+            raise ConfigError(f"poll must be > 0, got {self.poll}")
+        if self.scratch is None:
+            self.scratch = Path(tempfile.gettempdir()) / "radmesh-batch"
+        self.scratch = Path(self.scratch)
+
+
+@dataclass
+class BatchReport:
+    """What :func:`run_batch` did: ``runs`` (id → manifest record), ``started`` (ids given to
+    workers), ``skipped`` (ids already finished), ``counts`` and the results' file paths."""
+
+    runs: dict[str, dict]
+    started: list[str]
+    skipped: list[str]
+    counts: dict[str, int]
+    files: dict[str, str] = field(default_factory=dict)
+    overhead: dict[str, float] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------- manifest
+def read_manifest(out: str | Path) -> dict:
+    """``OUT/batch.json`` as a dict (``{"format", "runs": {id: record}}``); an empty one when absent.
+    Raises ``RunError`` when it is unreadable."""
+    from radmesh.errors import RunError
+
+    p = Path(out) / MANIFEST
+    if not p.exists():
+        return {"format": FORMAT, "runs": {}}
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise RunError(f"{p} is unreadable ({e}); it is the sweep's manifest") from None
+    if not isinstance(d, dict) or d.get("format") != FORMAT or not isinstance(d.get("runs"), dict):
+        raise RunError(f"{p} is not a radmesh batch manifest (format {FORMAT})")
+    return d
+
+
+def write_manifest(out: str | Path, manifest: dict) -> None:
+    """Atomically write ``OUT/batch.json``."""
+    from radmesh.atomic import atomic_write_text
+
+    manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    atomic_write_text(Path(out) / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True))
+
+
+def _log(out: Path, job_id: str, text: str) -> None:
+    stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+    with open(out / "batch.log", "a") as f:
+        for line in text.rstrip().splitlines():
+            f.write(f"{stamp} {job_id}: {line}\n")
+
+
+# ---------------------------------------------------------------------------------------- progress
+class ProgressBoard:
+    """A Ray actor the workers report to: each job's state, epoch and epochs/s, and events (a resume,
+    an unexpected error), which the driver drains with :meth:`take`."""
+
+    def __init__(self) -> None:
+        self.jobs: dict[str, dict] = {}
+        self.events: list[tuple[str, str]] = []
+
+    def update(self, job_id: str, fields: dict) -> None:
+        self.jobs.setdefault(job_id, {}).update(fields)
+
+    def event(self, job_id: str, text: str) -> None:
+        self.events.append((job_id, text))
+
+    def take(self) -> tuple[dict[str, dict], list[tuple[str, str]]]:
+        ev, self.events = self.events, []
+        return {k: dict(v) for k, v in self.jobs.items()}, ev
+
+
+def _duration(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else (f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
+
+
+def progress_text(counts: dict[str, int], rate: float, remaining_epochs: float) -> str:
+    """The progress line: ``done 3 · running 2 · failed 0 · queued 5 · 41.2 epochs/s · ETA 12m05s``."""
+    eta = remaining_epochs / rate if rate > 0 else float("inf")
+    return (f"done {counts.get('done', 0)} · running {counts.get('running', 0)} · failed {counts.get('failed', 0)} · "
+            f"queued {counts.get('queued', 0)} · {rate:.1f} epochs/s · ETA {_duration(eta) if remaining_epochs else '0s'}")
+
+
+# ---------------------------------------------------------------------------------------- the sweep
+def _ray_init(ray: Any, opts: BatchOptions) -> bool:
+    """Start or join Ray; True when this call started it (and should shut it down)."""
+    if ray.is_initialized():
+        return False
+    kw: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING,
+                              configure_logging=True)
+    try:
+        if opts.address:
+            ray.init(address=opts.address, **kw)
+        else:
+            ray.init(num_cpus=opts.num_cpus, **kw)
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        where = f"the Ray cluster at {opts.address}" if opts.address else "a local Ray"
+        raise BatchUnavailable(f"could not start or join {where}: {e}") from None
+    return True
+
+
+def _probe(specs: list[tuple[str, str, str]]) -> list[str]:
+    """On a worker: why each job's guidance or device cannot run there (empty when all can)."""
+    import torch
+
+    from radmesh.config import RunConfig
+    from radmesh.guidance import available_guidance
+
+    out = []
+    cache: dict[tuple, dict] = {}
+    for label, kind, cfg_json in specs:
+        cfg = RunConfig.from_json(cfg_json)
+        g = cfg.guidance
+        key = (g.stage1_model, g.stage2_model, g.sd_model)
+        if key not in cache:
+            cache[key] = available_guidance(stage1_model=g.stage1_model, stage2_model=g.stage2_model,
+                                            sd_model=g.sd_model)
+        why = cache[key].get(kind, "ok")
+        if why != "ok":
+            out.append(f"{label}: guidance {kind!r} cannot run on the workers: {why}")
+        if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+            out.append(f"{label}: device {cfg.device!r} was requested but the workers have no CUDA device "
+                       "(set --gpus-per-run 1, or device=auto)")
+    return out
+
+
+def _check_on_workers(ray: Any, jobs: list[Job], checked: Any, opts: BatchOptions, gpus: float) -> None:
+    from radmesh.cli import _build_config
+
+    specs = []
+    for j in jobs:
+        if j.id in checked.doomed:
+            continue
+        cfg = _build_config(j.run_args(), False)
+        specs.append((j.label, checked.kinds[j.id], cfg.to_json()))
+    probe = ray.remote(_probe).options(num_cpus=opts.cpus_per_run, num_gpus=gpus, max_retries=1)
+    try:
+        errors = ray.get(probe.remote(specs), timeout=600)
+    except ray.exceptions.GetTimeoutError:
+        raise BatchUnavailable("no worker could take a run's resources within 10 minutes "
+                               f"({opts.cpus_per_run} CPUs, {gpus} GPUs per run)") from None
+    if errors:
+        raise JobsError("; ".join(errors))
+
+
+def _resources(ray: Any, opts: BatchOptions) -> float:
+    total = ray.cluster_resources()
+    gpus = opts.gpus_per_run if opts.gpus_per_run is not None else (1.0 if total.get("GPU", 0) > 0 else 0.0)
+    if gpus > total.get("GPU", 0):
+        raise BatchUnavailable(f"--gpus-per-run {gpus:g} but the cluster has {total.get('GPU', 0):g} GPUs")
+    nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
+    most = max((n.get("CPU", 0) for n in nodes), default=total.get("CPU", 0))
+    if opts.cpus_per_run > most:
+        raise BatchUnavailable(f"--cpus-per-run {opts.cpus_per_run:g} but the largest node has {most:g} CPUs")
+    return float(gpus)
+
+
+def _inputs(ray: Any, job: Job, refs: dict[str, Any]) -> dict[str, tuple[str, Any]]:
+    """The job's input files, each put in the object store once (by path)."""
+    out = {}
+    for key, path in job.files().items():
+        if path not in refs:
+            refs[path] = ray.put(Path(path).read_bytes())
+        out[key] = (Path(path).name, refs[path])
+    return out
+
+
+def run_batch(jobs: list[Job], options: BatchOptions, *,
+              monitor: Callable[[dict[str, dict]], None] | None = None) -> BatchReport:
+    """Run a sweep to its end and write its manifest and results.
+
+    Parameters
+    ----------
+    jobs : from :func:`radmesh.batch.load_jobs`.
+    options : a :class:`BatchOptions`.
+    monitor : called on the driver at every progress update with the workers' latest reports
+        (job id → ``state``, ``epoch``, ``total``, ``rate``, ``pid``, ``host``).
+
+    Returns
+    -------
+    BatchReport
+
+    Raises
+    ------
+    JobsError : a job is invalid (nothing was started).
+    BatchUnavailable : Ray is missing or the cluster cannot take a run.
+    RunLocked : another ``radmesh batch`` is running this sweep.
+    """
+    from radmesh.run.lock import RunLock
+
+    ray = require_ray()
+    opts = options
+    out = Path(opts.out)
+    checked = validate_jobs(jobs)
+    t_start = time.perf_counter()
+    with RunLock(out, command="radmesh batch " + str(out)):
+        manifest = read_manifest(out)
+        runs = manifest["runs"]
+        for j in jobs:
+            rec = runs.setdefault(j.id, {"status": "queued", "attempts": 0})
+            rec["job"] = j.to_dict()
+        skipped = [j.id for j in jobs if run_finished(out / j.id) is not None]
+        todo = [j for j in jobs if j.id not in skipped and j.id not in checked.doomed]
+        for jid, msg in checked.doomed.items():
+            runs[jid].update(status="failed", error=msg)
+            _log(out, jid, f"failed: {msg}")
+        for jid in skipped:
+            runs[jid]["status"] = "done"
+        for j in todo:
+            runs[j.id].update(status="queued", error=None)
+        write_manifest(out, manifest)
+        overhead: dict[str, float] = {}
+        if todo:
+            t = time.perf_counter()
+            own = _ray_init(ray, opts)
+            overhead["ray_start"] = time.perf_counter() - t
+            try:
+                gpus = _resources(ray, opts)
+                t = time.perf_counter()
+                _check_on_workers(ray, todo, checked, opts, gpus)
+                overhead["check"] = time.perf_counter() - t
+                _sweep(ray, todo, opts, gpus, manifest, monitor, overhead)
+            finally:
+                if own:
+                    ray.shutdown()
+        from radmesh.batch.results import write_results
+
+        files = write_results(out, manifest, vqa=opts.vqa, device=opts.eval_device)
+        write_manifest(out, manifest)
+    counts = {"done": sum(r["status"] == "done" for r in runs.values() if r["job"]["id"] in {j.id for j in jobs}),
+              "failed": sum(runs[j.id]["status"] == "failed" for j in jobs), "skipped": len(skipped)}
+    overhead["wall"] = time.perf_counter() - t_start
+    if not opts.quiet:
+        print(f"radmesh batch: {counts['done']} done ({len(skipped)} already finished), {counts['failed']} failed; "
+              f"results in {files['md']}", file=sys.stderr)
+    return BatchReport({j.id: runs[j.id] for j in jobs}, [j.id for j in todo], skipped, counts, files, overhead)
+
+
+def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest: dict,
+           monitor: Callable | None, overhead: dict[str, float]) -> None:
+    from tqdm import tqdm
+
+    from radmesh.batch.worker import execute, unpack_folder
+
+    out = Path(opts.out)
+    runs = manifest["runs"]
+    board = ray.remote(num_cpus=0)(ProgressBoard).remote()
+    task = ray.remote(execute).options(num_cpus=opts.cpus_per_run, num_gpus=gpus, max_retries=int(opts.max_retries),
+                                       retry_exceptions=False)
+    threads = max(1, int(opts.cpus_per_run))
+    refs: dict[str, Any] = {}
+    pending: dict[Any, Job] = {}
+    totals: dict[str, int] = {}
+    t_submit = time.perf_counter()
+    for j in todo:
+        spec = {"job": j.to_dict(), "out": str(out.resolve()), "shared_fs": opts.shared_fs,
+                "scratch": str(Path(opts.scratch) / _sweep_key(out)), "threads": threads,
+                "inputs": None if opts.shared_fs else _inputs(ray, j, refs), "vqa": opts.vqa,
+                "eval_device": opts.eval_device, "board": board}
+        pending[task.remote(spec)] = j
+        runs[j.id]["attempts"] = int(runs[j.id].get("attempts", 0)) + 1
+    overhead["submit"] = time.perf_counter() - t_submit
+    bar = tqdm(total=len(todo), disable=opts.quiet, unit="run", dynamic_ncols=True, file=sys.stderr)
+    done_n = failed_n = 0
+    copy_s = 0.0
+    pids: dict[str, set] = {}
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=opts.poll)
+            states, events = ray.get(board.take.remote())
+            for jid, text in events:
+                _log(out, jid, text)
+            for jid, st in states.items():
+                if st.get("pid") is not None:
+                    pids.setdefault(jid, set()).add(st["pid"])
+                if st.get("total"):
+                    totals[jid] = int(st["total"])
+            for ref in ready:
+                j = pending.pop(ref)
+                rec = runs[j.id]
+                try:
+                    res = ray.get(ref)
+                except ray.exceptions.RayError as e:
+                    n = len(pids.get(j.id, ())) or 1
+                    res = {"status": "failed", "error": f"its worker died {n} time(s) and --max-retries "
+                                                        f"{opts.max_retries} are used up: {str(e).splitlines()[0]}"}
+                archive = res.pop("archive", None)
+                if archive is not None:
+                    t = time.perf_counter()
+                    unpack_folder(archive, out / j.id)
+                    copy_s += time.perf_counter() - t
+                rec.update({k: v for k, v in res.items() if k != "id"})
+                rec["workers"] = sorted(pids.get(j.id, ()))
+                if rec["status"] == "done":
+                    done_n += 1
+                    _log(out, j.id, f"done: {rec.get('epoch')} epochs"
+                         + (f" (resumed at epoch {rec['resumed_from']})" if rec.get("resumed_from") is not None else ""))
+                else:
+                    failed_n += 1
+                    _log(out, j.id, f"failed: {rec.get('error')}")
+                bar.update(1)
+            running = [j for j in pending.values() if states.get(j.id, {}).get("state") == "running"]
+            for j in running:
+                runs[j.id]["status"] = "running"
+            rate = sum(float(states[j.id].get("rate", 0.0)) for j in running)
+            remaining = sum(totals.get(j.id, 0) - int(states.get(j.id, {}).get("epoch", 0)) for j in pending.values())
+            counts = {"done": done_n, "failed": failed_n, "running": len(running),
+                      "queued": len(pending) - len(running)}
+            bar.set_postfix_str(progress_text(counts, rate, max(remaining, 0)), refresh=False)
+            bar.refresh()
+            write_manifest(out, manifest)
+            if monitor is not None:
+                monitor(states)
+    finally:
+        bar.close()
+        for ref in list(pending):
+            ray.cancel(ref, force=True)
+        overhead["copy_back"] = copy_s
+
+
+def _sweep_key(out: Path) -> str:
+    """A worker-side folder name for the sweep ``out`` (its scratch without a shared filesystem)."""
+    import hashlib
+
+    return Path(out).resolve().name + "-" + hashlib.sha256(str(Path(out).resolve()).encode()).hexdigest()[:8]
+
+
+def sweep_scratch(opts: BatchOptions) -> Path:
+    """Where the workers of a ``shared_fs=False`` sweep keep its run folders."""
+    return Path(opts.scratch) / _sweep_key(Path(opts.out))
+
+
+__all__ = ["BatchOptions", "BatchReport", "BatchUnavailable", "ProgressBoard", "progress_text", "read_manifest",
+           "require_ray", "run_batch", "sweep_scratch", "write_manifest"]

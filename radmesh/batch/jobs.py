@@ -1,0 +1,360 @@
+"""The jobs file of ``radmesh batch``: explicit ``[[job]]`` entries and a ``[grid]``, expanded into
+:class:`Job` objects with stable ids, and validated before anything starts.
+
+Format (TOML; relative paths are relative to the jobs file)::
+
+    [defaults]                       # optional: applies to every job below
+    guidance = "target"
+    epochs = 300
+    set = ["render.resolution=128"]
+
+    [[job]]                          # explicit jobs, any number
+    name = "cow-wings"               # optional display name
+    mesh = "spot.obj"
+    selection = "back.npy"
+    prompt = "a cow with two pegasus wings"
+    guidance = "csd"
+    seed = 0
+    set = ["deform.lam=6"]
+
+    [grid]                           # meshes × prompts × seeds × variants
+    meshes = [{ mesh = "sphere.obj", selection = "cap.txt", target = "bumpy.obj" }, "torus.obj"]
+    prompts = ["a bumpy sphere"]     # optional
+    seeds = [0, 1]                   # optional
+    guidance = "target"              # any job key except mesh/selection/prompt/seed/name
+    [grid.variants]                  # optional: name → list of --set overrides
+    base = []
+    stiff = ["deform.lam=40"]
+
+Job keys are the flags of ``radmesh run``: ``mesh``, ``selection``, ``prompt``, ``negative``,
+``preset``, ``guidance``, ``target``, ``epochs``, ``seed``, ``device``, ``config`` (a TOML/JSON run
+config) and ``set`` (a list of ``FIELD=VALUE`` overrides). A job's run is exactly what
+``radmesh run`` does with the same settings.
+
+Example
+-------
+>>> jobs = load_jobs("jobs.toml")            # doctest: +SKIP
+>>> [j.id for j in jobs]                     # doctest: +SKIP
+['sphere-base-3f1c0a9be2', 'sphere-stiff-8d02c4e1aa']
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import re
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from radmesh.errors import ConfigError, MeshError, RadmeshError
+
+#: Keys of a ``[[job]]`` entry (and of ``[defaults]``).
+JOB_KEYS = ("name", "mesh", "selection", "prompt", "negative", "preset", "guidance", "target", "epochs",
+            "seed", "device", "config", "set")
+#: Keys of one ``[grid].meshes`` entry given as a table.
+MESH_KEYS = ("mesh", "selection", "target", "name")
+#: Keys of ``[grid]`` besides the job keys it shares with every grid job.
+GRID_KEYS = ("meshes", "prompts", "seeds", "variants")
+_GRID_SHARED = tuple(k for k in JOB_KEYS if k not in ("name", "mesh", "selection", "prompt", "seed"))
+_PATH_KEYS = ("mesh", "selection", "target", "config")
+_STR_KEYS = ("name", "prompt", "negative", "preset", "guidance", "device")
+_INT_KEYS = ("epochs", "seed")
+
+
+class JobsError(RadmeshError, ValueError):
+    """The jobs file is unreadable or describes invalid jobs; the message names each job."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of a sweep: the settings of one ``radmesh run`` command.
+
+    Paths are absolute. ``where`` says where the job comes from in the jobs file (for messages);
+    ``variant`` is the grid variant's name (None for explicit jobs). ``id`` is stable: it is made
+    from the job's settings and the content of its files (not their paths, not ``name``), so the
+    same job always maps to the same run folder ``OUT/<id>/``.
+    """
+
+    mesh: str
+    selection: str | None = None
+    prompt: str | None = None
+    negative: str | None = None
+    preset: str | None = None
+    guidance: str | None = None
+    target: str | None = None
+    epochs: int | None = None
+    seed: int | None = None
+    device: str | None = None
+    config: str | None = None
+    set: tuple[str, ...] = ()
+    name: str | None = None
+    variant: str | None = None
+    where: str = "job"
+    id: str = field(default="", compare=False)
+
+    @property
+    def label(self) -> str:
+        """``where`` and the name or mesh, for error messages: ``job 2 (cow-wings)``."""
+        return f"{self.where} ({self.name or Path(self.mesh).name})"
+
+    def run_args(self, *, mesh: str | None = None, select: str | None = None, target: str | None = None,
+                 config: str | None = None) -> argparse.Namespace:
+        """The parsed arguments ``radmesh run`` would see for this job (see ``radmesh.cli.run_inputs``);
+        the keyword arguments replace file paths (a worker's local copies)."""
+        return argparse.Namespace(
+            mesh=mesh or self.mesh, select=select or self.selection, preset=self.preset,
+            config=config or self.config, prompt=self.prompt, negative=self.negative, guidance=self.guidance,
+            target=target or self.target, epochs=self.epochs, seed=self.seed, device=self.device,
+            overrides=list(self.set))
+
+    def files(self) -> dict[str, str]:
+        """The job's input files: key (mesh, selection, target, config) → absolute path."""
+        return {k: getattr(self, k) for k in _PATH_KEYS if getattr(self, k)}
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready record (the batch manifest stores it)."""
+        d = {k: getattr(self, k) for k in (*JOB_KEYS, "variant", "where", "id")}
+        d["set"] = list(self.set)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Job":
+        """Inverse of :meth:`to_dict`."""
+        kw = {k: d.get(k) for k in (*JOB_KEYS, "variant", "where", "id") if d.get(k) is not None}
+        kw["set"] = tuple(kw.get("set", ()))
+        return cls(**kw)
+
+
+def file_digest(path: str | Path) -> str:
+    """SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def job_id(job: Job) -> str:
+    """The stable id of ``job``: a readable stem (name, or mesh stem and variant) and 10 hex digits
+    of the SHA-256 of its settings and input-file contents. Files must exist."""
+    content: dict[str, Any] = {k: getattr(job, k) for k in ("prompt", "negative", "preset", "guidance",
+                                                            "epochs", "seed", "device")}
+    content["set"] = list(job.set)
+    for k, p in job.files().items():
+        content[k] = file_digest(p)
+    digest = hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:10]
+    stem = job.name or "-".join(x for x in (Path(job.mesh).stem, job.variant) if x)
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "-", stem).strip("-.")[:48] or "job"
+    return f"{stem}-{digest}"
+
+
+def _typed(d: dict[str, Any], where: str, allowed: tuple[str, ...], errors: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if k not in allowed:
+            errors.append(f"{where}: unknown key {k!r} (valid keys: {', '.join(allowed)})")
+            continue
+        if k in _STR_KEYS or k in _PATH_KEYS:
+            if not isinstance(v, str) or not v:
+                errors.append(f"{where}: {k!r} must be a non-empty string, got {v!r}")
+                continue
+        elif k in _INT_KEYS:
+            if isinstance(v, bool) or not isinstance(v, int):
+                errors.append(f"{where}: {k!r} must be an integer, got {v!r}")
+                continue
+        elif k == "set":
+            if isinstance(v, str):
+                v = [v]
+            if not isinstance(v, list) or not all(isinstance(s, str) and "=" in s for s in v):
+                errors.append(f"{where}: 'set' must be a list of \"FIELD=VALUE\" strings, got {v!r}")
+                continue
+            v = tuple(v)
+        out[k] = v
+    return out
+
+
+def _merge(*layers: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for layer in layers:
+        for k, v in layer.items():
+            out[k] = tuple(out.get("set", ())) + tuple(v) if k == "set" else v
+    return out
+
+
+def _resolve(d: dict[str, Any], base: Path) -> dict[str, Any]:
+    return {k: (str((base / v).resolve()) if k in _PATH_KEYS else v) for k, v in d.items()}
+
+
+def parse_jobs(data: dict[str, Any], base: Path, source: str = "jobs file") -> list[Job]:
+    """Expand a parsed jobs file (a dict, as ``tomllib`` returns it) into jobs, without touching
+    the files; relative paths are taken from ``base``. Raises ``JobsError`` listing every problem."""
+    errors: list[str] = []
+    for k in data:
+        if k not in ("defaults", "job", "grid"):
+            errors.append(f"unknown top-level key {k!r} (expected [defaults], [[job]] and [grid])")
+    defaults = _typed(data.get("defaults") or {}, "[defaults]", JOB_KEYS, errors)
+    raw = []
+    entries = data.get("job") or []
+    if not isinstance(entries, list):
+        errors.append("'job' must be an array of tables: write each as [[job]]")
+        entries = []
+    for i, e in enumerate(entries, 1):
+        where = f"job {i}"
+        if not isinstance(e, dict):
+            errors.append(f"{where}: must be a table")
+            continue
+        d = _merge(defaults, _typed(e, where, JOB_KEYS, errors))
+        if "mesh" not in d:
+            errors.append(f"{where}: needs a 'mesh'")
+            continue
+        raw.append((where, None, d))
+    grid = data.get("grid")
+    if grid is not None:
+        raw.extend(_expand_grid(grid, defaults, errors))
+    if errors:
+        raise JobsError(f"{source}: " + "; ".join(errors))
+    if not raw:
+        raise JobsError(f"{source} defines no jobs: add [[job]] entries or a [grid]")
+    return [Job(**_resolve(d, base), variant=variant, where=where) for where, variant, d in raw]
+
+
+def _expand_grid(grid: Any, defaults: dict[str, Any], errors: list[str]) -> list[tuple[str, str | None, dict]]:
+    if not isinstance(grid, dict):
+        errors.append("[grid] must be a table")
+        return []
+    shared = _typed({k: v for k, v in grid.items() if k not in GRID_KEYS}, "[grid]", _GRID_SHARED, errors)
+    meshes = grid.get("meshes")
+    if not isinstance(meshes, list) or not meshes:
+        errors.append("[grid]: 'meshes' must be a non-empty list of mesh paths or {mesh, selection, target} tables")
+        return []
+    mesh_entries = []
+    for i, m in enumerate(meshes, 1):
+        where = f"[grid] mesh {i}"
+        if isinstance(m, str):
+            m = {"mesh": m}
+        if not isinstance(m, dict) or "mesh" not in m:
+            errors.append(f"{where}: must be a path or a table with a 'mesh'")
+            continue
+        mesh_entries.append(_typed(m, where, MESH_KEYS, errors))
+    prompts = grid.get("prompts", [None])
+    if not isinstance(prompts, list) or not prompts or not all(p is None or isinstance(p, str) for p in prompts):
+        errors.append("[grid]: 'prompts' must be a non-empty list of strings")
+        prompts = [None]
+    seeds = grid.get("seeds", [None])
+    if not isinstance(seeds, list) or not seeds or not all(
+            s is None or (isinstance(s, int) and not isinstance(s, bool)) for s in seeds):
+        errors.append("[grid]: 'seeds' must be a non-empty list of integers")
+        seeds = [None]
+    variants = grid.get("variants", {None: ()})
+    if not isinstance(variants, dict) or not variants:
+        errors.append("[grid]: 'variants' must be a table of name = [\"FIELD=VALUE\", ...]")
+        variants = {None: ()}
+    vsets = {}
+    for name, ov in variants.items():
+        t = _typed({"set": ov}, f"[grid.variants] {name}", ("set",), errors)
+        vsets[name] = t.get("set", ())
+    out = []
+    n = 0
+    for m in mesh_entries:
+        for prompt in prompts:
+            for seed in seeds:
+                for vname, vset in vsets.items():
+                    n += 1
+                    extra = {k: v for k, v in (("prompt", prompt), ("seed", seed)) if v is not None}
+                    d = _merge(defaults, shared, m, extra, {"set": vset})
+                    out.append((f"[grid] job {n}", vname, d))
+    return out
+
+
+def load_jobs(path: str | Path) -> list[Job]:
+    """Read, expand and check a jobs file's own content (keys, types, files present, no two jobs
+    the same run), and give every job its id. The deeper checks are :func:`validate_jobs`.
+
+    Raises
+    ------
+    JobsError : naming each offending job.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise JobsError(f"jobs file not found: {p}")
+    try:
+        data = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise JobsError(f"{p} is not valid TOML: {e}") from None
+    jobs = parse_jobs(data, p.parent.resolve(), source=str(p))
+    errors = []
+    for j in jobs:
+        for k, f in j.files().items():
+            if not Path(f).is_file():
+                errors.append(f"{j.label}: {k} file not found: {f}")
+    if errors:
+        raise JobsError(f"{p}: " + "; ".join(errors))
+    out, seen = [], {}
+    for j in jobs:
+        j = replace(j, id=job_id(j))
+        if j.id in seen:
+            errors.append(f"{j.label} is the same run as {seen[j.id]} (same settings and files)")
+        seen[j.id] = j.label
+        out.append(j)
+    if errors:
+        raise JobsError(f"{p}: " + "; ".join(errors))
+    return out
+
+
+@dataclass
+class Checked:
+    """The outcome of :func:`validate_jobs`: each job's guidance kind, and the jobs that will fail
+    on their own (a mesh that does not load) with their message."""
+
+    kinds: dict[str, str]
+    doomed: dict[str, str]
+
+
+def validate_jobs(jobs: list[Job]) -> Checked:
+    """Check what can be checked on this machine before anything starts: each job's config (the
+    run presets, ``set`` overrides, a prompt or target for its guidance), its target mesh, and its
+    selection against its mesh. A mesh that exists but does not load is not an error of the jobs
+    file: that job is listed in ``Checked.doomed`` and fails on its own.
+
+    Raises
+    ------
+    JobsError : naming each offending job.
+    """
+    from radmesh.cli import _build_config
+    from radmesh.mesh import load_mesh
+    from radmesh.selection import load_selection
+
+    errors: list[str] = []
+    kinds: dict[str, str] = {}
+    doomed: dict[str, str] = {}
+    meshes: dict[str, Any] = {}
+
+    def mesh(path: str) -> Any:
+        if path not in meshes:
+            try:
+                meshes[path] = load_mesh(path)
+            except MeshError as e:
+                meshes[path] = e
+        return meshes[path]
+
+    for j in jobs:
+        try:
+            local = False
+            if j.selection is not None:
+                m = mesh(j.mesh)
+                if isinstance(m, MeshError):
+                    doomed[j.id] = str(m)
+                else:
+                    local = not bool(load_selection(j.selection, m).all())
+            cfg = _build_config(j.run_args(), local)
+            kinds[j.id] = cfg.guidance.kind
+            if cfg.guidance.kind == "target" and isinstance(mesh(j.target), MeshError):
+                raise ConfigError(f"target mesh: {mesh(j.target)}")
+        except RadmeshError as e:
+            errors.append(f"{j.label}: {e}")
+    if errors:
+        raise JobsError("; ".join(errors))
+    return Checked(kinds, doomed)

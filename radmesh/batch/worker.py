@@ -1,0 +1,262 @@
+"""What one Ray worker process does for one job: build the run exactly as ``radmesh run`` would
+(or resume it from its last snapshot), drive it to the end, evaluate it, and report.
+
+Ray keeps a worker process alive between tasks of the same shape, so the guidance (the model
+weights of a text guidance, the reference render of a target) is cached per process in
+:data:`CACHE` and loads once for all the runs that process does with the same guidance settings.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import socket
+import tarfile
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from radmesh.errors import RadmeshError
+
+#: Fields of ``radmesh eval``'s result that the batch table and manifest keep.
+METRIC_KEYS = ("clip_score", "vqa_score", "fq_mean", "fq_min", "fq_below_half", "faces", "vertices",
+               "drift_max", "chamfer", "hausdorff", "epochs", "seconds", "skipped")
+
+
+def run_finished(run_dir: str | Path) -> dict | None:
+    """The ``summary.json`` of a finished run folder (all epochs done), else None."""
+    p = Path(run_dir) / "summary.json"
+    try:
+        s = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(s, dict) or s.get("epochs") is None or s.get("total_epochs") is None:
+        return None
+    return s if int(s["epochs"]) >= int(s["total_epochs"]) else None
+
+
+def has_snapshot(run_dir: str | Path) -> bool:
+    """True when ``run_dir`` holds a snapshot (or a checkpoint) a run can resume from."""
+    d = Path(run_dir)
+    return (d / "checkpoint.npz").exists() or any((d / "snapshots").glob("rmsh*-epoch*.npz"))
+
+
+@dataclass
+class GuidanceCache:
+    """Guidances built in this process, by their settings (everything but the seed).
+
+    :meth:`get` returns the cached guidance with its generator reset to the run's seed, exactly as
+    a freshly built one would start, so a cached guidance gives a run the same result as
+    ``radmesh run``. ``loads`` counts the guidances actually built (model loads).
+    """
+
+    entries: dict[str, Any] = field(default_factory=dict)
+    loads: int = 0
+
+    @staticmethod
+    def key(config: Any) -> str:
+        opts = dict(config.guidance_options())
+        opts.pop("seed", None)
+        target = opts.get("target")
+        if isinstance(target, str) and os.path.exists(target):
+            st = os.stat(target)
+            opts["target"] = [target, st.st_mtime_ns, st.st_size]
+        return json.dumps([config.guidance.kind, opts], sort_keys=True, default=repr)
+
+    def get(self, config: Any) -> Any:
+        """The guidance for run config ``config`` (built with ``make_guidance`` on a miss)."""
+        import torch
+
+        from radmesh.guidance import make_guidance
+
+        k = self.key(config)
+        g = self.entries.get(k)
+        if g is None:
+            g = make_guidance(config.guidance.kind, **config.guidance_options())
+            self.loads += 1
+            self.entries[k] = g
+            return g
+        seed = int(config.seed)
+        g.set_rng_state({"seed": seed, "generator": torch.Generator(device="cpu").manual_seed(seed).get_state()})
+        g.last_terms = {}
+        return g
+
+
+#: This worker process's guidance cache (see the module docstring).
+CACHE = GuidanceCache()
+
+
+def set_threads(n: int) -> None:
+    """Give torch (and the numba kernels) ``n`` threads, the CPUs this run owns; 0 leaves them."""
+    if n <= 0:
+        return
+    import torch
+
+    torch.set_num_threads(int(n))
+    try:
+        import numba
+
+        numba.set_num_threads(max(1, min(int(n), int(numba.config.NUMBA_NUM_THREADS))))
+    except (ImportError, ValueError):
+        pass
+
+
+def pack_folder(folder: str | Path) -> bytes:
+    """A run folder as an uncompressed tar archive (its ``.lock`` left out)."""
+    folder = Path(folder)
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        for p in sorted(folder.rglob("*")):
+            rel = p.relative_to(folder)
+            if rel.name == ".lock" or (p.is_file() and rel.name.endswith(".tmp")):
+                continue
+            tar.add(p, arcname=str(rel), recursive=False)
+    return buf.getvalue()
+
+
+def unpack_folder(data: bytes, folder: str | Path) -> None:
+    """Write a :func:`pack_folder` archive to ``folder``, replacing what is there only once the
+    whole archive is extracted."""
+    import shutil
+
+    folder = Path(folder)
+    tmp = folder.with_name(f".{folder.name}.incoming")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    with tarfile.open(fileobj=io.BytesIO(data), mode="r") as tar:
+        tar.extractall(tmp, filter="data")
+    old = folder.with_name(f".{folder.name}.old")
+    if folder.exists():
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(folder, old)
+    os.replace(tmp, folder)
+    if old.exists():
+        shutil.rmtree(old)
+
+
+def _local_inputs(spec: dict, scratch: Path) -> dict[str, str]:
+    """Write the job's input files (sent through the object store) under ``scratch/inputs``."""
+    import ray
+
+    paths = {}
+    for key, (name, ref) in (spec.get("inputs") or {}).items():
+        data = ray.get(ref) if not isinstance(ref, bytes) else ref
+        import hashlib
+
+        p = scratch / "inputs" / hashlib.sha256(data).hexdigest()[:16] / name
+        if not p.exists():
+            from radmesh.atomic import atomic_write_bytes
+
+            atomic_write_bytes(p, data)
+        paths[key] = str(p)
+    return paths
+
+
+class _Reporter:
+    """Sends a job's state and epochs/s to the driver's progress board (when there is one)."""
+
+    def __init__(self, board: Any, job_id: str) -> None:
+        self.board, self.id = board, job_id
+        self.t, self.rate = time.perf_counter(), 0.0
+
+    def state(self, **fields: Any) -> None:
+        if self.board is not None:
+            self.board.update.remote(self.id, fields)
+
+    def event(self, text: str) -> None:
+        if self.board is not None:
+            self.board.event.remote(self.id, text)
+
+    def epoch(self, epoch: int, total: int) -> None:
+        now = time.perf_counter()
+        dt, self.t = now - self.t, now
+        inst = 1.0 / dt if dt > 0 else 0.0
+        self.rate = inst if self.rate == 0 else 0.7 * self.rate + 0.3 * inst
+        self.state(epoch=epoch, total=total, rate=self.rate)
+
+
+def execute(spec: dict) -> dict:
+    """Run one job to the end (a Ray task body; see ``radmesh.batch.driver``).
+
+    ``spec``: ``job`` (a ``Job.to_dict()``), ``out`` (the sweep folder), ``shared_fs``, ``scratch``
+    (the local folder without a shared filesystem), ``threads``, ``inputs`` (file key → (name,
+    object ref) without a shared filesystem), ``vqa``, ``eval_device`` and ``board`` (the progress
+    actor or None).
+
+    Returns a dict: ``id``, ``status`` ("done" or "failed"), ``error``, ``epoch``, ``total``,
+    ``resumed_from`` (the epoch a resumed run continued from, else None), ``pid``, ``host``,
+    ``guidance_loads`` (this process's count so far), ``metrics`` (the ``radmesh eval`` numbers),
+    ``timings`` and, without a shared filesystem, ``archive`` (the run folder, see
+    :func:`pack_folder`).
+    """
+    from radmesh.batch.jobs import Job
+
+    t0 = time.perf_counter()
+    job = Job.from_dict(spec["job"])
+    rep = _Reporter(spec.get("board"), job.id)
+    res: dict[str, Any] = {"id": job.id, "status": "failed", "error": None, "epoch": 0, "total": None,
+                           "resumed_from": None, "pid": os.getpid(), "host": socket.gethostname(),
+                           "metrics": None, "archive": None, "timings": {}}
+    rep.state(state="running", pid=os.getpid(), host=res["host"], epoch=0)
+    set_threads(int(spec.get("threads", 1)))
+    try:
+        if spec.get("shared_fs", True):
+            run_dir = Path(spec["out"]) / job.id
+            local: dict[str, str] = {}
+        else:
+            scratch = Path(spec["scratch"])
+            run_dir = scratch / job.id
+            local = _local_inputs(spec, scratch)
+        summary = run_finished(run_dir)
+        if summary is None:
+            summary = _drive(job, run_dir, local, rep, res)
+        res.update(epoch=int(summary["epochs"]), total=int(summary["total_epochs"]))
+        res["timings"]["run"] = time.perf_counter() - t0
+        t = time.perf_counter()
+        res["metrics"] = evaluate_metrics(run_dir, vqa=bool(spec.get("vqa")), device=spec.get("eval_device", "cpu"))
+        res["timings"]["eval"] = time.perf_counter() - t
+        if not spec.get("shared_fs", True):
+            t = time.perf_counter()
+            res["archive"] = pack_folder(run_dir)
+            res["timings"]["pack"] = time.perf_counter() - t
+        res["status"] = "done"
+    except RadmeshError as e:
+        res["error"] = str(e)
+    except Exception as e:  # noqa: BLE001 - a bug in one run must not stop the sweep
+        res["error"] = f"{type(e).__name__}: {e}"
+        rep.event("failed with an unexpected error:\n" + traceback.format_exc())
+    res["guidance_loads"] = CACHE.loads
+    res["timings"]["total"] = time.perf_counter() - t0
+    return res
+
+
+def _drive(job: Any, run_dir: Path, local: dict[str, str], rep: _Reporter, res: dict) -> dict:
+    from radmesh.cli import run_inputs
+    from radmesh.run import Run
+
+    mesh, sel, cfg = run_inputs(job.run_args(mesh=local.get("mesh"), select=local.get("selection"),
+                                             target=local.get("target"), config=local.get("config")))
+    guidance = CACHE.get(cfg)
+    if has_snapshot(run_dir):
+        run = Run.resume(run_dir, guidance=guidance)
+        res["resumed_from"] = run.epoch
+        rep.event(f"resumed at epoch {run.epoch}/{run.total_epochs} from {run.resumed_from.name}")
+    else:
+        run = Run(mesh, sel, cfg, guidance, out_dir=run_dir)
+    res["total"] = run.total_epochs
+    rep.epoch(run.epoch, run.total_epochs)
+    return run.run(lambda info: rep.epoch(info.epoch, run.total_epochs))
+
+
+def evaluate_metrics(run_dir: str | Path, *, vqa: bool = False, device: str = "cpu") -> dict:
+    """The ``radmesh eval`` numbers of a run folder that the batch table shows (:data:`METRIC_KEYS`),
+    computed with ``radmesh.evaluate.evaluate`` (no pictures)."""
+    from radmesh.evaluate import evaluate
+
+    r = evaluate(str(run_dir), pictures=False, vqa=vqa, device=device)
+    return {k: r.get(k) for k in METRIC_KEYS}
