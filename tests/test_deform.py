@@ -101,10 +101,9 @@ def test_world_axis_scale_scales_closed_sphere(rotation):
     ext0 = V.max(0) - V.min(0)
     ext = X.max(0) - X.min(0)
     np.testing.assert_allclose(ext / ext0, [2.0, 1.0, 0.5], rtol=1e-9)
-    pin = np.flatnonzero(d.pinned)
-    assert pin.tolist() == [0]                               # one pin for the free component
-    np.testing.assert_array_equal(X[0], V[0])
-    np.testing.assert_allclose(X - X[0], (V - V[0]) * [2.0, 1.0, 0.5], atol=1e-9)
+    assert not d.pinned.any() and np.flatnonzero(d.anchors).tolist() == [0]
+    c = d.centroid_weights @ V                               # the area-weighted centroid stays put
+    np.testing.assert_allclose(X, c + (V - c) * [2.0, 1.0, 0.5], atol=1e-9)
 
 
 def _rotation_angles_deg(rotation, tilt_deg, lam=8.0):
@@ -187,13 +186,14 @@ def test_numba_and_torch_paths_agree(official):
     assert torch.allclose(outs[0][1], outs[1][1], atol=1e-7)
 
 
-def test_disconnected_components_each_pinned_and_isolated_vertex():
+def test_disconnected_components_each_anchored_and_isolated_vertex():
     s = trimesh.creation.icosphere(2)
     V = np.concatenate([s.vertices, s.vertices + 3.0, [[10.0, 10.0, 10.0]]])
     F = np.concatenate([s.faces, s.faces + len(s.vertices)])
     d = Deformer(V, F, None, dtype=torch.float64)
     assert d.n_components == 3
-    assert np.flatnonzero(d.pinned).tolist() == [0, len(s.vertices), len(V) - 1]
+    assert np.flatnonzero(d.pinned).tolist() == [len(V) - 1]          # unreferenced only
+    assert np.flatnonzero(d.anchors).tolist() == [0, len(s.vertices)]
     X = d(d.initial_quantity()).numpy()
     assert np.abs(X - V).max() < 1e-10
     q = d.initial_quantity()
@@ -202,7 +202,9 @@ def test_disconnected_components_each_pinned_and_isolated_vertex():
     assert np.all(np.isfinite(X))
     np.testing.assert_array_equal(X[-1], V[-1])
     k = len(s.vertices)
-    np.testing.assert_allclose(X[k:2 * k] - X[k], 1.5 * (V[k:2 * k] - V[k]), atol=1e-9)
+    for part in (slice(0, k), slice(k, 2 * k)):            # each scales about its own centroid
+        c = d.centroid_weights[part] @ V[part]
+        np.testing.assert_allclose(X[part], c + 1.5 * (V[part] - c), atol=1e-9)
 
 
 def test_errors_are_specific(ico2):

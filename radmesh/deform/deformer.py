@@ -1,5 +1,6 @@
 """The differentiable deformer: q (V,6) → deformed vertices (V,3) by one Procrustes local step
-and one pinned, prefactored ARAP global solve (research note §2)."""
+and one pinned, prefactored ARAP global solve; whole components without a pin keep their
+area-weighted centroid instead of a pinned vertex."""
 
 from __future__ import annotations
 
@@ -32,9 +33,25 @@ class Deformer:
     per-world-axis scale (3..5). Per selected vertex i: R_i = Procrustes rotation from the rest
     spokes-and-rims covariance plus the normal term λ·A_i·n_i·t_iᵀ; M_i = diag(clamp(s_i))·R_i;
     unselected vertices have M = I. The global step solves L·x = b(M) (spokes-and-rims RHS with
-    face-averaged M, cot weights) with every unselected vertex hard-pinned (rows/columns removed)
-    and one pinned vertex (the lowest index) per component that would otherwise be free. No
-    recentring. Internally float64; the output has ``dtype``.
+    face-averaged M, cot weights) with every unselected vertex hard-pinned (rows/columns removed):
+    pinned vertices are the base vertices bit for bit, and a component with a pin gets no other
+    constraint. Internally float64; the output has ``dtype``.
+
+    Global components. A connected component with no pinned vertex (every vertex selected, as in
+    a whole-mesh run) leaves L singular by a translation. No surface point is frozen for it: its
+    lowest-index vertex (``anchors``) is left out of the factorization, and the solved
+    displacement is then translated so that the component's area-weighted mean displacement is
+    zero, Σ_i w_i·(x_i − v_i) = 0 with w_i the base mesh's barycentric vertex areas (one third of
+    the incident faces' areas) normalised to sum 1 (``centroid_weights``). Σ_i w_i·v_i is the
+    base surface's area-weighted centroid, so that centroid *stays put* through every solve: the
+    shape deforms about it and cannot drift away from the cameras, which look at the origin.
+    Because a pinned solve of a consistent singular system is exact up to a translation, this is
+    the solution of L·x = b with the centroid constraint (a bordered system), and the gradient
+    is the adjoint of both steps (the solve's backward reuses the factor; the translation is a
+    linear projection that autograd carries). After a remesh the new base mesh's centroid is the
+    reference, so across remeshes the centroid follows the shape by at most the change of area
+    weighting. Components with a pin (local edits) are untouched by this: the output there is
+    bit-identical to a plain pinned solve.
 
     Parameters
     ----------
@@ -53,7 +70,9 @@ class Deformer:
 
     Attributes
     ----------
-    base_vertices : (V,3) tensor (dtype, device); selection, pinned, free : (V,) bool numpy;
+    base_vertices : (V,3) tensor (dtype, device); selection, pinned (hard pins: unselected or
+    unreferenced), free (= ~pinned), anchors (gauge vertices of pin-free components; they move) :
+    (V,) bool numpy; centroid_weights : (V,) float64 numpy (0 outside pin-free components);
     rest_normals : (V,3) tensor; rest_guarded : (V,) bool numpy (axis–angle at rest);
     solver_backend : str; n_components : int.
 
@@ -117,7 +136,7 @@ class Deformer:
         omega_he = omega[inv].reshape(m, 3)
         kappa = (omega_he / nf[inv].reshape(m, 3)) / 3.0
 
-        # ---- pins: unselected + unreferenced + one per otherwise free component ----
+        # ---- pins: unselected + unreferenced; a gauge for every component without a pin ----
         referenced = np.zeros(n, dtype=bool)
         referenced[F.reshape(-1)] = True
         pinned = ~sel | ~referenced
@@ -125,16 +144,23 @@ class Deformer:
         ncomp, labels = _cc(adj.tocsr(), directed=False)
         has_pin = np.zeros(ncomp, dtype=bool)
         has_pin[labels[pinned]] = True
+        # A component without a pin leaves L singular by its translations. Its lowest-index vertex
+        # is dropped from the factorization (the "anchor"), and the solve is then translated so
+        # that the component's area-weighted centroid stays where the base mesh has it, so the
+        # anchor moves like every other vertex.
+        anchor = np.zeros(n, dtype=bool)
         if not has_pin.all():
             first = np.full(ncomp, n, dtype=np.int64)
             np.minimum.at(first, labels, np.arange(n))
-            pinned[first[~has_pin]] = True
+            anchor[first[~has_pin]] = True
         free = ~pinned
+        unknown = free & ~anchor
         self.n_components = int(ncomp)
         self.selection = sel
         self.pinned = pinned
         self.free = free
-        free_idx = np.flatnonzero(free)
+        self.anchors = anchor
+        free_idx = np.flatnonzero(unknown)
         fmap = np.full(n, -1, dtype=np.int64)
         fmap[free_idx] = np.arange(len(free_idx))
         nfree = len(free_idx)
@@ -144,7 +170,7 @@ class Deformer:
         if nfree:
             diag = np.bincount(ua, weights=omega, minlength=n) + np.bincount(ub, weights=omega,
                                                                              minlength=n)
-            keep = free[ua] & free[ub]
+            keep = unknown[ua] & unknown[ub]
             ra, rb, w = fmap[ua[keep]], fmap[ub[keep]], -omega[keep]
             rows = np.concatenate([ra, rb, np.arange(nfree)])
             cols = np.concatenate([rb, ra, np.arange(nfree)])
@@ -171,6 +197,28 @@ class Deformer:
         self.faces = torch.as_tensor(F, device=self.device)
         self.rest_normals = torch.as_tensor(Nrm, **f64).to(dtype)
         self._free_idx_t = torch.as_tensor(free_idx, device=self.device)
+        # ---- centroid gauge of the pin-free components: barycentric vertex areas, summing to 1
+        # per component (Σ_i w_i·x_i is the surface's area-weighted centroid) ----
+        gauge = ~has_pin[labels] & referenced
+        self.centroid_weights = np.zeros(n)
+        self._gauge = None
+        if gauge.any():
+            mass = vertex_sum(F, area[:, None], n)[:, 0]
+            comp_mass = np.bincount(labels, weights=np.where(gauge, mass, 0.0), minlength=ncomp)
+            g_idx = np.flatnonzero(gauge)
+            w = mass[g_idx] / comp_mass[labels[g_idx]]
+            self.centroid_weights[g_idx] = w
+            _, g_lab = np.unique(labels[g_idx], return_inverse=True)
+            # positions of the gauge vertices among the moved rows (free_idx, then anchors)
+            moved = np.concatenate([free_idx, np.flatnonzero(anchor)])
+            pos = np.full(n, -1, dtype=np.int64)
+            pos[moved] = np.arange(len(moved))
+            self._moved_idx_t = torch.as_tensor(moved, device=self.device)
+            self._gauge = (torch.as_tensor(pos[g_idx], device=self.device),
+                           torch.as_tensor(g_lab.reshape(-1), device=self.device),
+                           torch.as_tensor(w, **f64)[:, None], int(g_lab.max()) + 1,
+                           int(anchor.sum()))
+            self._vmoved = self._base64[self._moved_idx_t]
         self._act_idx_t = torch.as_tensor(act_idx, device=self.device)
         self._vfree = self._base64[self._free_idx_t]
 
@@ -209,7 +257,7 @@ class Deformer:
         # corner k of face f (vertex a): g = κ_ab (v_a − v_b) + κ_ca (v_a − v_c), where edge ab is
         # opposite corner k+2 and edge ca opposite corner k+1
         if nfree:
-            fa, cfc, cg, crow = free_corners(F, free, fmap, amap, kappa, d)
+            fa, cfc, cg, crow = free_corners(F, unknown, fmap, amap, kappa, d)
             self._face_act = torch.as_tensor(fa, device=self.device)   # (Fa,3)
             self._corner_face = torch.as_tensor(cfc, device=self.device)
             self._corner_g = torch.as_tensor(cg, **f64)                # (C,3)
@@ -271,5 +319,13 @@ class Deformer:
         b = transform_rhs(R, s, self._face_act, self._corner_face, self._corner_g,
                           self._corner_row, self._nfree)
         delta = SymmetricSolve.apply(b, self._solver)
-        x_free = (self._vfree + delta).to(self.dtype)
-        return self.base_vertices.index_copy(0, self._free_idx_t, x_free)
+        if self._gauge is None:
+            x_free = (self._vfree + delta).to(self.dtype)
+            return self.base_vertices.index_copy(0, self._free_idx_t, x_free)
+        # anchors get zero displacement from the solve; then each pin-free component is translated
+        # by minus its area-weighted mean displacement (autograd carries that projection backward)
+        pos, lab, w, n_gauge, n_anchor = self._gauge
+        delta = torch.cat([delta, delta.new_zeros(n_anchor, 3)])
+        mean = delta.new_zeros(n_gauge, 3).index_add(0, lab, w * delta[pos])
+        delta = delta.index_add(0, pos, -mean[lab])
+        return self.base_vertices.index_copy(0, self._moved_idx_t, (self._vmoved + delta).to(self.dtype))
