@@ -6,9 +6,13 @@ from numba import njit
 
 
 @njit(nogil=True, cache=True)
-def assemble(P, F, sel, alive, moved, forig, vface, bary, cnt, nV0, F0):
-    """Compact alive vertices (slot order) and faces (untouched input faces first, in input order, then
-    the new ones). Returns ``(V, F, sel, vertex_origin, face_origin, bary_face, bary)``."""
+def assemble(w, nV0, F0):
+    """Compact the alive vertices (slot order) and faces (untouched input faces first, in input order,
+    then the new ones) of the working mesh ``w`` (a :class:`radmesh.remesh._ops.Work`) made from ``nV0``
+    input vertices and the input faces ``F0``. Returns ``(V, F, sel, vertex_origin, face_origin,
+    bary_face, bary)``."""
+    P, F, sel, alive, moved, forig, vface, bary, cnt = (w.P, w.F, w.sel, w.alive, w.moved, w.forig, w.vface,
+                                                        w.bary, w.cnt)
     nV = cnt[0]
     nF = cnt[1]
     newidx = np.full(nV, -1, np.int64)

@@ -6,8 +6,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from radmesh.remesh._assemble import assemble, input_maps, selected_area_and_lock
-from radmesh.remesh._ops import collapse_short_edges, flip_valences, split_long_edges, tangential_smooth
-from radmesh.remesh._project import interpolate_rows, project_vertices
+from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, collapse_short_edges, flip_valences,
+                                 split_long_edges, tangential_smooth)
+from radmesh.remesh._project import Surface, interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
 
 #: Spare room in the working arrays, in faces of an ideal mesh at the target (they grow if needed).
@@ -15,29 +16,23 @@ _CAPACITY = 1.6
 #: Botsch–Kobbelt bounds relative to the target length.
 SPLIT_ABOVE = 4.0 / 3.0
 COLLAPSE_BELOW = 4.0 / 5.0
-#: A collapse or smoothing move may turn a face normal by at most acos(this).
-_COS_COLLAPSE = 0.5
-_COLLAPSE_PASSES = 1  # one sweep over the edges per iteration (BK); later iterations catch the rest
-#: After the last iteration, edges shorter than this (x L) are collapsed onto an endpoint.
-_CLEANUP_BELOW = 0.4
-#: ... unless that makes an edge longer than this (x L): a slightly long edge beats a needle.
-_CLEANUP_MAX = 1.6
-_COS_SMOOTH = 0.0
 #: Input boundary vertices whose boundary turns by more than acos(this) are kept as corners.
 _CORNER_COS = 0.866
-#: Relaxation sweeps per smoothing step and their step size.
+#: Relaxation sweeps per smoothing step, their step size, and the largest face turn a move may cause
+#: (acos of this).
 _RELAX_SWEEPS = 6
-_RELAX_SWEEPS_EARLY = 6  # in iterations before the last
 _RELAX_LAMBDA = 1.0
-#: A valence flip may not make the worse of its two triangles worse than this fraction of before.
-_FLIP_Q_RATIO = 0.0
-#: Sweeps over the edges in each flip step (later sweeps only revisit where flips happened).
-_FLIP_PASSES = 4
-#: Edges whose worse triangle is below this face quality are flipped when that improves it.
-_FIX_Q = 0.5
-_FIX_Q_LOOP = 0.5
-#: Valence excess measured as the sum of squared (True) or absolute (False) deviations.
-_VALENCE_SQ = True
+_COS_SMOOTH = 0.0
+#: Each iteration: one sweep of BK collapses (later iterations catch the rest); a collapse may turn a face
+#: normal by at most acos(0.5).
+_COLLAPSE = CollapseRule(below=COLLAPSE_BELOW, max_edge=SPLIT_ABOVE, cos_min=0.5, passes=1, midpoint=True)
+#: After the last iteration, edges shorter than 0.4 L are collapsed onto an endpoint (no vertex moves)
+#: unless that makes an edge longer than 1.6 L: a slightly long edge beats a needle.
+_CLEANUP = CollapseRule(below=0.4, max_edge=1.6, cos_min=0.5, passes=2, midpoint=False)
+#: Valence flips (4 sweeps; edges whose worse triangle is below quality 0.5 are flipped when that improves
+#: it), and after the cleanup only that quality rule.
+_FLIP = FlipRule(passes=4, fix_q=0.5, valence=True)
+_FLIP_QUALITY = FlipRule(passes=4, fix_q=0.5, valence=False)
 
 
 @dataclass(frozen=True)
@@ -79,63 +74,47 @@ def _to_numpy(x):
     return np.asarray(x)
 
 
-class _State:
-    """Working arrays with spare capacity (grown on demand by the split step)."""
+def _grown(a, cap, fill):
+    out = np.full((cap,) + a.shape[1:], fill, a.dtype)
+    out[: len(a)] = a
+    return out
 
-    _V = ("P", "vhe", "val", "vb", "sel", "lock", "Lv", "vface", "vbe", "moved", "alive", "mark", "tch", "bary",
-          "Q", "W")
-    _F = ("F", "forig")
 
-    def __init__(self, V, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, capV, capF):
-        nV, nF = len(V), len(F)
+_FILL = dict(vhe=-1, vface=-1, vbe=-1, F=-1, forig=-1, opp=-1)
 
-        def grow(a, cap, fill):
-            out = np.empty((cap,) + a.shape[1:], a.dtype)
-            out[: len(a)] = a
-            out[len(a):] = fill
-            return out
 
-        self.P = grow(V, capV, 0.0)
-        self.Q = np.empty((capV, 3))
-        self.W = np.empty((capV, 7))
-        self.vhe = grow(vhe, capV, -1)
-        self.val = grow(val, capV, 0)
-        self.vb = grow(vb, capV, False)
-        self.sel = grow(sel, capV, False)
-        self.lock = grow(lock, capV, False)
-        self.Lv = grow(Lv, capV, 0.0)
-        self.vface = grow(vface, capV, -1)
-        self.vbe = grow(vbe, capV, -1)
-        self.moved = np.zeros(capV, np.bool_)
-        self.alive = np.zeros(capV, np.bool_)
-        self.alive[:nV] = True
-        self.mark = np.zeros(capV, np.int64)
-        self.tch = np.zeros(capV, np.int64)
-        self.bary = np.zeros((capV, 3))
-        self.F = grow(F, capF, -1)
-        self.forig = grow(np.arange(nF, dtype=np.int64), capF, -1)
-        self.opp = grow(opp, 3 * capF, -1)
-        # n_vertices, n_faces, stamp, and the resume point of an interrupted split call (face, pass, n)
-        self.cnt = np.array([nV, nF, 1, 0, 0, 0], np.int64)
+def _work(V, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, capV, capF, maxval) -> Work:
+    """The working arrays with spare room for ``capV`` vertices and ``capF`` faces."""
+    nV, nF = len(V), len(F)
+    alive = np.zeros(capV, np.bool_)
+    alive[:nV] = True
+    return Work(P=_grown(V, capV, 0.0), F=_grown(F, capF, -1), opp=_grown(opp, 3 * capF, -1),
+                vhe=_grown(vhe, capV, -1), val=_grown(val, capV, 0), vb=_grown(vb, capV, False),
+                sel=_grown(sel, capV, False), lock=_grown(lock, capV, False), Lv=_grown(Lv, capV, 0.0),
+                vface=_grown(vface, capV, -1), vbe=_grown(vbe, capV, -1), moved=np.zeros(capV, np.bool_),
+                alive=alive, bary=np.zeros((capV, 3)), forig=_grown(np.arange(nF, dtype=np.int64), capF, -1),
+                mark=np.zeros(capV, np.int64), tch=np.zeros(capV, np.int64), Q=np.empty((capV, 3)),
+                W=np.empty((capV, 7)), buf=np.empty(2 * maxval + 16, np.int64),
+                buf2=np.empty(2 * maxval + 16, np.int64),
+                # n_vertices, n_faces, stamp, and the resume point of an interrupted split (face, pass, n)
+                cnt=np.array([nV, nF, 1, 0, 0, 0], np.int64))
 
-    def grow(self):
-        capV = int(self.P.shape[0] * 1.6) + 64
-        capF = int(self.F.shape[0] * 1.6) + 128
-        for name in self._V:
-            a = getattr(self, name)
-            b = np.zeros((capV,) + a.shape[1:], a.dtype)
-            b[: len(a)] = a
-            if name in ("vhe", "vface", "vbe"):
-                b[len(a):] = -1
-            setattr(self, name, b)
-        for name in self._F:
-            a = getattr(self, name)
-            b = np.full((capF,) + a.shape[1:], -1, a.dtype)
-            b[: len(a)] = a
-            setattr(self, name, b)
-        b = np.full(3 * capF, -1, np.int64)
-        b[: len(self.opp)] = self.opp
-        self.opp = b
+
+def _grow(w: Work) -> Work:
+    """``w`` with 1.6x the room (the kernels fill the arrays from the front, so the copy is exact)."""
+    capV = int(w.P.shape[0] * 1.6) + 64
+    capF = int(w.F.shape[0] * 1.6) + 128
+    out = {}
+    for name, a in w._asdict().items():
+        if name in ("buf", "buf2", "cnt"):
+            out[name] = a
+        elif name == "opp":
+            out[name] = _grown(a, 3 * capF, -1)
+        elif name in ("F", "forig"):
+            out[name] = _grown(a, capF, -1)
+        else:
+            out[name] = _grown(a, capV, _FILL.get(name, 0))
+    return Work(**out)
 
 
 def _identity_result(V, F, sel, attributes):
@@ -265,40 +244,24 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     est = int(min(a_sel / (0.433 * lmin ** 2), 5e7))  # faces of an ideal mesh at the target
     capF = len(F) + int(_CAPACITY * est) + 1024
     capV = nV + int(0.5 * _CAPACITY * est) + 512
-    S = _State(V, F, opp0, vhe, val, vb, sel, lock, Lv, vface, bout, capV, capF)
-    maxval = max(32, 2 * int(val.max()))
-    buf = np.empty(2 * maxval + 16, np.int64)
-    buf2 = np.empty(2 * maxval + 16, np.int64)
+    w = _work(V, F, opp0, vhe, val, vb, sel, lock, Lv, vface, bout, capV, capF, max(32, 2 * int(val.max())))
+    surf = Surface(V, F, opp0, vstart, vfaces, bprev, bnext)
 
-    for it in range(iterations):
-        while True:
-            status, _n = split_long_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv,
-                                          S.vface, S.vbe, S.moved, S.forig, S.alive, S.cnt, SPLIT_ABOVE,
-                                          S.tch)
-            if status == 0:
-                break
-            S.grow()
-        collapse_short_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv, S.moved,
-                             S.forig, S.alive, S.mark, S.cnt, COLLAPSE_BELOW, SPLIT_ABOVE, _COS_COLLAPSE,
-                             maxval, buf, buf2, _COLLAPSE_PASSES, S.tch, True)
-        flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, _FLIP_PASSES,
-                      _FLIP_Q_RATIO, _FIX_Q_LOOP, True, S.tch, _VALENCE_SQ)
+    for _it in range(iterations):
+        while split_long_edges(w, SPLIT_ABOVE)[0] != 0:
+            w = _grow(w)  # the arrays are full: the split resumes where it stopped
+        collapse_short_edges(w, _COLLAPSE)
+        flip_valences(w, _FLIP)
         if smooth:
-            for _s in range(_RELAX_SWEEPS if it == iterations - 1 else _RELAX_SWEEPS_EARLY):
-                tangential_smooth(S.P, S.F, S.opp, S.vhe, S.vb, S.sel, S.lock, S.alive, S.moved, S.cnt,
-                                  buf, S.Q, S.W, _RELAX_LAMBDA, _COS_SMOOTH)
-        project_vertices(S.P, S.vb, S.sel, S.alive, S.moved, S.vface, S.vbe, S.bary, S.cnt, V, F, opp0,
-                         vstart, vfaces, bprev, bnext)
+            for _s in range(_RELAX_SWEEPS):
+                tangential_smooth(w, _RELAX_LAMBDA, _COS_SMOOTH)
+        project_vertices(w, surf)
 
     # vertices are final (on the input surface); remove the very short edges projection can leave by
     # collapsing them onto an endpoint (no vertex moves), then flip what is still flat
-    collapse_short_edges(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.lock, S.Lv, S.moved, S.forig,
-                         S.alive, S.mark, S.cnt, _CLEANUP_BELOW, _CLEANUP_MAX, _COS_COLLAPSE, maxval, buf,
-                         buf2, 2, S.tch, False)
-    flip_valences(S.P, S.F, S.opp, S.vhe, S.val, S.vb, S.sel, S.forig, S.cnt, buf, _FLIP_PASSES,
-                  _FLIP_Q_RATIO, _FIX_Q, False, S.tch, _VALENCE_SQ)
-    Vo, Fo, So, vo, fo, bf, bo = assemble(S.P, S.F, S.sel, S.alive, S.moved, S.forig, S.vface, S.bary,
-                                          S.cnt, nV, F)
+    collapse_short_edges(w, _CLEANUP)
+    flip_valences(w, _FLIP_QUALITY)
+    Vo, Fo, So, vo, fo, bf, bo = assemble(w, nV, F)
     Ao = None
     if A is not None:
         keep = vo >= 0

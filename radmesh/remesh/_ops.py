@@ -8,10 +8,96 @@ by a collapse, so every face that touches an unselected vertex is left as it was
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
 from radmesh.remesh._topology import nxt, prv
+
+
+class Work(NamedTuple):
+    """The working mesh the kernels edit in place; per-vertex arrays have ``capV`` rows, per-face ones
+    ``capF`` (``opp`` ``3 capF``), of which the first ``cnt[0]`` / ``cnt[1]`` are in use.
+
+    Attributes:
+        P: (capV,3) float64 positions.
+        F: (capF,3) int64 faces; a deleted face has ``F[f, 0] == -1``.
+        opp: (3 capF,) int64 twin of each half-edge ``3 f + i`` (``F[f, i] -> F[f, (i+1) % 3]``), -1 on a
+            boundary.
+        vhe: (capV,) int64 one outgoing half-edge per vertex (the boundary one that starts the fan on a
+            boundary vertex), -1 for a dead or unreferenced vertex.
+        val: (capV,) int64 valence (number of neighbours). vb: (capV,) bool on the boundary.
+        sel: (capV,) bool remeshable. lock: (capV,) bool selected but sharing a face with an unselected
+            vertex, or a kept boundary corner: never moved or removed.
+        Lv: (capV,) float64 per-vertex target edge length.
+        vface: (capV,) int64 input face near the vertex (start of the projection walk).
+        vbe: (capV,) int64 input boundary half-edge near a boundary vertex, -1 if none.
+        moved: (capV,) bool left its input position (or is new). alive: (capV,) bool not collapsed away.
+        bary: (capV,3) float64 barycentric coordinates in ``vface`` after projection.
+        forig: (capF,) int64 input index of an untouched input face, -1 once an operation changed it.
+        mark, tch: (capV,) int64 scratch stamps. Q: (capV,3), W: (capV,7) float64 smoothing scratch.
+        buf, buf2: (2 maxval + 16,) int64 fan buffers.
+        cnt: (6,) int64 ``[n_vertices, n_faces, stamp, split resume face, split resume pass,
+            split resume count]``.
+    """
+
+    P: np.ndarray
+    F: np.ndarray
+    opp: np.ndarray
+    vhe: np.ndarray
+    val: np.ndarray
+    vb: np.ndarray
+    sel: np.ndarray
+    lock: np.ndarray
+    Lv: np.ndarray
+    vface: np.ndarray
+    vbe: np.ndarray
+    moved: np.ndarray
+    alive: np.ndarray
+    bary: np.ndarray
+    forig: np.ndarray
+    mark: np.ndarray
+    tch: np.ndarray
+    Q: np.ndarray
+    W: np.ndarray
+    buf: np.ndarray
+    buf2: np.ndarray
+    cnt: np.ndarray
+
+
+class CollapseRule(NamedTuple):
+    """Which short edges :func:`collapse_short_edges` removes, and how.
+
+    Attributes:
+        below: collapse edges shorter than ``below * L_edge``.
+        max_edge: reject a collapse that makes an edge longer than ``max_edge * L_edge``.
+        cos_min: reject a collapse that turns a face normal by more than ``acos(cos_min)``.
+        passes: sweeps over the edges (later sweeps only revisit where collapses happened).
+        midpoint: merge two free endpoints at the edge midpoint (the survivor then needs re-projection);
+            False keeps one endpoint where it is.
+    """
+
+    below: float
+    max_edge: float
+    cos_min: float
+    passes: int
+    midpoint: bool
+
+
+class FlipRule(NamedTuple):
+    """What :func:`flip_valences` flips.
+
+    Attributes:
+        passes: sweeps over the edges (later sweeps only revisit where flips happened).
+        fix_q: an edge whose worse triangle has a face quality below this is flipped when that raises it
+            by 5 %; a valence flip may not make a new triangle below it that is worse than before.
+        valence: also flip towards valence 6 (4 on a boundary); False keeps only the quality rule.
+    """
+
+    passes: int
+    fix_q: float
+    valence: bool
 
 
 @njit(nogil=True, cache=True, inline="always")
@@ -74,7 +160,9 @@ def _d2(P, a, b):
 
 
 @njit(nogil=True, cache=True)
-def _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive, cnt):
+def _split(h, w):
+    P, F, opp, vhe, val, vb, sel, lock = w.P, w.F, w.opp, w.vhe, w.val, w.vb, w.sel, w.lock
+    Lv, vface, vbe, moved, forig, alive, cnt = w.Lv, w.vface, w.vbe, w.moved, w.forig, w.alive, w.cnt
     f0 = h // 3
     i = h % 3
     a = F[f0, i]
@@ -157,9 +245,9 @@ def _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, 
 
 
 @njit(nogil=True, cache=True)
-def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive, cnt,
-                     hi, tch):
-    """Split (at the midpoint) every eligible edge longer than ``hi * L_edge`` until none is left.
+def split_long_edges(w, hi):
+    """Split (at the midpoint) every eligible edge of the :class:`Work` mesh ``w`` longer than
+    ``hi * L_edge`` until none is left.
 
     Each pass splits the edges that are the longest of both their faces (longest-edge bisection), so
     repeated passes never create slivers.
@@ -167,6 +255,7 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
     Returns ``(status, n_split)``; status 1 means the arrays are full: grow them and call again, and the
     call resumes exactly where it stopped (so the result does not depend on the initial capacity).
     """
+    P, F, opp, sel, Lv, cnt, tch = w.P, w.F, w.opp, w.sel, w.Lv, w.cnt, w.tch
     total = 0
     if cnt[4] == 0:
         # fresh call (cnt[3:6] hold the position of a call interrupted by full arrays)
@@ -215,8 +304,7 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
                         cnt[4] = pas
                         cnt[5] = ns
                         return 1, total + ns
-                    _split(h, P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, forig, alive,
-                           cnt)
+                    _split(h, w)
                     tch[a] = pas
                     tch[b] = pas
                     tch[c] = pas
@@ -237,8 +325,9 @@ def split_long_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, moved, 
 
 
 @njit(nogil=True, cache=True)
-def _faces_ok(r, s, px, py, pz, smove, c, d, f0, f1, Le2, cos_min, P, F, fb, n):
-    """New edge lengths and normal turns of the faces in fan ``fb`` when r and s merge at p."""
+def _faces_ok(r, s, p, smove, c, d, f0, f1, Le2, cos_min, P, F, fb, n):
+    """New edge lengths and normal turns of the faces in fan ``fb`` when r and s merge at ``p``."""
+    px, py, pz = p
     for k in range(n):
         fg = fb[k] // 3
         if fg == f0 or fg == f1:
@@ -278,9 +367,10 @@ def _faces_ok(r, s, px, py, pz, smove, c, d, f0, f1, Le2, cos_min, P, F, fb, n):
 
 
 @njit(nogil=True, cache=True)
-def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, F, opp, vhe, mark, cnt,
-                 buf, buf2):
-    """Link condition, new edge lengths and face-normal turns for collapsing r into s at p."""
+def _collapse_ok(r, s, p, smove, c, d, bedge, f0, f1, Le2, cos_min, w):
+    """Link condition, new edge lengths and face-normal turns for collapsing r into s at ``p``."""
+    P, F, opp, vhe, mark, cnt, buf, buf2 = w.P, w.F, w.opp, w.vhe, w.mark, w.cnt, w.buf, w.buf2
+    px, py, pz = p
     # cheap test first: the new edges to the opposite vertices (they already exist if s stays put)
     if smove:
         dx = P[c, 0] - px
@@ -298,7 +388,7 @@ def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, 
     if nr < 0:
         return False, 0, 0
     # geometry around r first (the most frequent rejection), then the link condition, then around s
-    if not _faces_ok(r, s, px, py, pz, smove, c, d, f0, f1, Le2, cos_min, P, F, buf, nr):
+    if not _faces_ok(r, s, p, smove, c, d, f0, f1, Le2, cos_min, P, F, buf, nr):
         return False, 0, 0
     ns = fan(s, opp, vhe, buf2)
     if ns < 0:
@@ -323,14 +413,16 @@ def _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, 
             mark[x] = st + 1
     if common != (1 if bedge else 2):
         return False, 0, 0
-    if smove and not _faces_ok(r, s, px, py, pz, smove, c, d, f0, f1, Le2, cos_min, P, F, buf2, ns):
+    if smove and not _faces_ok(r, s, p, smove, c, d, f0, f1, Le2, cos_min, P, F, buf2, ns):
         return False, 0, 0
     return True, nr, ns
 
 
 @njit(nogil=True, cache=True)
-def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mark, cnt, hi, cos_min,
-                  maxval, buf, buf2, allow_mid):
+def _try_collapse(h, w, rule):
+    P, F, opp, vhe, val, vb, lock, Lv = w.P, w.F, w.opp, w.vhe, w.val, w.vb, w.lock, w.Lv
+    moved, forig, alive, buf = w.moved, w.forig, w.alive, w.buf
+    maxval = (buf.shape[0] - 16) // 2
     f0 = h // 3
     i = h % 3
     a = F[f0, i]
@@ -359,7 +451,7 @@ def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mar
         newval = val[a] + val[b] - 4
     if newval < 3 or newval > maxval:
         return False
-    Le = 0.5 * (Lv[a] + Lv[b]) * hi
+    Le = 0.5 * (Lv[a] + Lv[b]) * rule.max_edge
     Le2 = Le * Le
     ok = False
     nr = 0
@@ -371,7 +463,7 @@ def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mar
     pz = 0.0
     smove = False
     for attempt in range(2):
-        if not pa and not pb and allow_mid:
+        if not pa and not pb and rule.midpoint:
             if attempt == 1:
                 break
             # keep the older vertex (smaller slot) so input vertices survive where they can
@@ -394,8 +486,7 @@ def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mar
             py = P[s, 1]
             pz = P[s, 2]
             smove = False
-        ok, nr, ns = _collapse_ok(r, s, px, py, pz, smove, c, d, bedge, f0, f1, Le2, cos_min, P, F,
-                                  opp, vhe, mark, cnt, buf, buf2)
+        ok, nr, ns = _collapse_ok(r, s, (px, py, pz), smove, c, d, bedge, f0, f1, Le2, rule.cos_min, w)
         if ok:
             break
     if not ok:
@@ -449,21 +540,24 @@ def _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mar
 
 
 @njit(nogil=True, cache=True)
-def collapse_short_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, moved, forig, alive, mark, cnt, lo,
-                         hi, cos_min, maxval, buf, buf2, max_passes, tch, allow_mid):
-    """Collapse eligible edges shorter than ``lo * L_edge``; return the number of collapses.
+def collapse_short_edges(w, rule):
+    """Collapse eligible edges of the :class:`Work` mesh ``w`` shorter than ``rule.below * L_edge``;
+    return the number of collapses.
 
-    A collapse is rejected when it would create an edge longer than ``hi * L_edge``, turn a face normal
-    by more than ``acos(cos_min)``, break the link condition (non-manifold result) or leave a vertex of
-    valence < 3. Locked and boundary vertices keep their position (a boundary edge collapses to its
-    midpoint). With ``allow_mid=False`` the survivor always keeps its position (no re-projection
-    needed).
+    A collapse is rejected when it would create an edge longer than ``rule.max_edge * L_edge``, turn a
+    face normal by more than ``acos(rule.cos_min)``, break the link condition (non-manifold result) or
+    leave a vertex of valence < 3. Locked and boundary vertices keep their position (a boundary edge
+    collapses to its midpoint). With ``rule.midpoint`` False the survivor always keeps its position (no
+    re-projection needed). ``rule`` is a :class:`CollapseRule`.
     """
+    P, F, opp, vhe, sel, Lv = w.P, w.F, w.opp, w.vhe, w.sel, w.Lv
+    alive, cnt, tch, buf = w.alive, w.cnt, w.tch, w.buf
+    lo = rule.below
     total = 0
     # tch[v] = the pass in which v's neighbourhood last changed; later passes only retry edges there
     for v in range(cnt[0]):
         tch[v] = 0
-    for pas in range(1, max_passes + 1):
+    for pas in range(1, rule.passes + 1):
         nc = 0
         for f in range(cnt[1]):
             if F[f, 0] < 0:
@@ -482,8 +576,7 @@ def collapse_short_edges(P, F, opp, vhe, val, vb, sel, lock, Lv, moved, forig, a
                 L = 0.5 * (Lv[a] + Lv[b]) * lo
                 if _d2(P, a, b) >= L * L:
                     continue
-                if _try_collapse(h, P, F, opp, vhe, val, vb, lock, Lv, moved, forig, alive, mark, cnt,
-                                 hi, cos_min, maxval, buf, buf2, allow_mid):
+                if _try_collapse(h, w, rule):
                     # the survivor's new one-ring
                     s = a if alive[a] else b
                     n = fan(s, opp, vhe, buf)
@@ -512,18 +605,22 @@ def _edge_exists(c, d, F, opp, vhe, buf):
 
 
 @njit(nogil=True, cache=True)
-def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min_q_ratio, fix_q,
-                  use_valence, tch, vsq):
-    """Flip interior edges among selected vertices when that lowers the valence excess.
+def flip_valences(w, rule):
+    """Flip interior edges of the :class:`Work` mesh ``w`` among selected vertices when that lowers the
+    valence excess (the sum of squared deviations from the target valence).
 
     Target valence is 6 inside and 4 on a boundary. A flip is rejected when the new edge exists, a
     valence would drop below 3, a new face is degenerate or turns against the old ones, or the worse new
-    triangle's quality is below ``min_q_ratio`` times the worse old one (or below ``fix_q`` and worse than
-    before). An edge whose worse triangle has face quality below ``fix_q`` is also flipped when that
-    raises the worse quality by 5 % (this removes the flat triangles that projection onto creases can
-    leave), whatever it does to the valences. ``use_valence=False`` keeps only that
-    quality rule. Returns the number of flips.
+    triangle's quality is below ``rule.fix_q`` and worse than before. An edge whose worse triangle has
+    face quality below ``rule.fix_q`` is also flipped when that raises the worse quality by 5 % (this
+    removes the flat triangles that projection onto creases can leave), whatever it does to the
+    valences. ``rule.valence`` False keeps only that quality rule. ``rule`` is a :class:`FlipRule`.
+    Returns the number of flips.
     """
+    P, F, opp, vhe, val, vb, sel, forig, cnt, buf, tch = (w.P, w.F, w.opp, w.vhe, w.val, w.vb, w.sel, w.forig,
+                                                          w.cnt, w.buf, w.tch)
+    fix_q = rule.fix_q
+    use_valence = rule.valence
     total = 0
     nF = cnt[1]
     # faces below fix_q (the only ones the quality rule looks at)
@@ -540,7 +637,7 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 badf[f] = q < fix_q
     for v in range(cnt[0]):
         tch[v] = 0
-    for pas in range(1, max_passes + 1):
+    for pas in range(1, rule.passes + 1):
         nfl = 0
         for f in range(nF):
             if F[f, 0] < 0:
@@ -568,17 +665,11 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 tb = 4 if vb[b] else 6
                 tc = 4 if vb[c] else 6
                 td = 4 if vb[d] else 6
-                before = abs(val[a] - ta) + abs(val[b] - tb) + abs(val[c] - tc) + abs(val[d] - td)
-                after = (abs(val[a] - 1 - ta) + abs(val[b] - 1 - tb) + abs(val[c] + 1 - tc)
-                         + abs(val[d] + 1 - td))
-                if vsq:
-                    before2 = ((val[a] - ta) ** 2 + (val[b] - tb) ** 2 + (val[c] - tc) ** 2
-                               + (val[d] - td) ** 2)
-                    after2 = ((val[a] - 1 - ta) ** 2 + (val[b] - 1 - tb) ** 2 + (val[c] + 1 - tc) ** 2
-                              + (val[d] + 1 - td) ** 2)
-                    vgood = use_valence and after2 < before2
-                else:
-                    vgood = use_valence and after < before
+                before2 = ((val[a] - ta) ** 2 + (val[b] - tb) ** 2 + (val[c] - tc) ** 2
+                           + (val[d] - td) ** 2)
+                after2 = ((val[a] - 1 - ta) ** 2 + (val[b] - 1 - tb) ** 2 + (val[c] + 1 - tc) ** 2
+                          + (val[d] + 1 - td) ** 2)
+                vgood = use_valence and after2 < before2
                 if not vgood and not (badf[f] or badf[f1]):
                     continue
                 n0x, n0y, n0z = _fnormal(P, a, b, c)
@@ -608,7 +699,7 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
                 if vgood:
                     # a valence flip may not make a new triangle below fix_q (that the quality rule
                     # would flip back)
-                    if qnew < min_q_ratio * qold or (qnew < fix_q and qnew < qold):
+                    if qnew < fix_q and qnew < qold:
                         continue
                 else:
                     # quality rule: the worse triangle must get clearly better
@@ -666,16 +757,18 @@ def flip_valences(P, F, opp, vhe, val, vb, sel, forig, cnt, buf, max_passes, min
 
 
 @njit(nogil=True, cache=True)
-def tangential_smooth(P, F, opp, vhe, vb, sel, lock, alive, moved, cnt, buf, Q, W, lam, cos_min):
-    """One Jacobi sweep of tangential smoothing of selected vertices.
+def tangential_smooth(w, lam, cos_min):
+    """One Jacobi sweep of tangential smoothing of the selected vertices of the :class:`Work` mesh ``w``.
 
     Interior vertices move towards the area-weighted centroid of their incident faces' centroids,
     projected onto the tangent plane (area-weighted normal); boundary vertices move along the boundary
     towards the midpoint of their two boundary neighbours. Locked vertices (selected vertices that share
     a face with an unselected one) stay put, so every face that touches an unselected vertex keeps its
     geometry bit for bit. Moves that would turn a face by more than ``acos(cos_min)`` are undone.
-    ``Q`` (capV,3) and ``W`` (capV,7) are scratch. Returns the number of vertices moved.
+    ``lam`` is the step towards the target (1 = all the way). Returns the number of vertices moved.
     """
+    P, F, opp, vhe, vb, sel, lock = w.P, w.F, w.opp, w.vhe, w.vb, w.sel, w.lock
+    alive, moved, cnt, buf, Q, W = w.alive, w.moved, w.cnt, w.buf, w.Q, w.W
     nV = cnt[0]
     nF = cnt[1]
     for v in range(nV):

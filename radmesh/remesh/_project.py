@@ -7,8 +7,29 @@ scan of the whole input.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
+
+
+class Surface(NamedTuple):
+    """The input surface the remeshed vertices are projected onto (see :func:`project_vertices`).
+
+    Attributes:
+        V: (V0,3) float64 input vertices. F: (F0,3) int64 input faces. opp: (3 F0,) int64 twins.
+        vstart: (V0+1,) int64 and vfaces: (3 F0,) int64: the vertex-to-face CSR.
+        bprev, bnext: (3 F0,) int64 previous / next boundary half-edge of a boundary half-edge, -1 for
+            interior half-edges.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    opp: np.ndarray
+    vstart: np.ndarray
+    vfaces: np.ndarray
+    bprev: np.ndarray
+    bnext: np.ndarray
 
 
 @njit(nogil=True, cache=True)
@@ -189,11 +210,13 @@ def walk_to_boundary(px, py, pz, hb, V, F, bprev, bnext):
 
 
 @njit(nogil=True, cache=True)
-def project_vertices(P, vb, sel, alive, moved, vface, vbe, bary, cnt, V0, F0, opp0, vstart, vfaces,
-                     bprev, bnext):
-    """Project every moved selected vertex onto the input surface (boundary vertices onto the input
-    boundary), store its input face and barycentric coordinates, and put it exactly there."""
-    for v in range(cnt[0]):
+def project_vertices(w, surf):
+    """Project every moved selected vertex of the working mesh ``w`` (a :class:`radmesh.remesh._ops.Work`)
+    onto the input :class:`Surface` ``surf`` (boundary vertices onto the input boundary), store its input
+    face and barycentric coordinates, and put it exactly there."""
+    P, vb, sel, alive, moved, vface, vbe, bary = w.P, w.vb, w.sel, w.alive, w.moved, w.vface, w.vbe, w.bary
+    V0, F0, opp0, vstart, vfaces, bprev, bnext = surf
+    for v in range(w.cnt[0]):
         if not (alive[v] and sel[v] and moved[v]):
             continue
         if vb[v] and vbe[v] >= 0:
