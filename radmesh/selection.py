@@ -37,6 +37,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from radmesh.errors import SelectionError
+from radmesh.mesh._arrays import as_faces
+from radmesh.mesh.edges import edges
 
 __all__ = ["load_selection", "save_selection", "selection_mask", "grow_selection",
            "erode_selection", "boundary_vertices"]
@@ -46,34 +48,19 @@ __all__ = ["load_selection", "save_selection", "selection_mask", "grow_selection
 # Private mesh-graph helpers (also used by radmesh.preprocess)
 # --------------------------------------------------------------------------------------------
 
-def _faces_array(F) -> np.ndarray:
-    F = _to_numpy(F)
-    F = np.asarray(F)
-    if F.ndim != 2 or F.shape[1] != 3:
-        raise ValueError(f"faces must have shape (F, 3), got {F.shape}")
-    if F.size and not np.issubdtype(F.dtype, np.integer):
-        raise ValueError(f"faces must hold integers, got dtype {F.dtype}")
-    return F.astype(np.int64, copy=False)
+def _faces_array(F: Any) -> np.ndarray:
+    return as_faces(F, None, "faces")
 
 
-def _to_numpy(x) -> np.ndarray:
-    if hasattr(x, "detach") and hasattr(x, "cpu"):  # torch tensor without importing torch
+def _to_numpy(x: Any) -> np.ndarray:
+    if hasattr(x, "detach") and hasattr(x, "cpu"):  # torch tensor
         x = x.detach().cpu().numpy()
     return np.asarray(x)
 
 
-def _unique_edges(F: np.ndarray) -> np.ndarray:
-    """Undirected edges (E,2) int64 with e[:,0] < e[:,1], sorted, unique."""
-    if F.shape[0] == 0:
-        return np.zeros((0, 2), np.int64)
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=0)
-    e = np.sort(e, axis=1)
-    return np.unique(e, axis=0)
-
-
 def _adjacency(F: np.ndarray, n: int) -> sp.csr_matrix:
     """Symmetric 0/1 vertex adjacency (n, n) over the unique edges of F."""
-    e = _unique_edges(F)
+    e = edges(F)
     if e.size and (e.min() < 0 or e.max() >= n):
         raise ValueError(f"faces index vertices outside [0, {n})")
     rows = np.concatenate([e[:, 0], e[:, 1]])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from radmesh.evaluate.topology import unique_edges
+from radmesh.mesh import edges
 
 
 def edge_length_metrics(vertices, faces, target_length: float | None = None, *, selection=None) -> dict:
@@ -18,7 +18,7 @@ def edge_length_metrics(vertices, faces, target_length: float | None = None, *, 
     Example: a unit equilateral triangle with L = 1 gives ``edge_mean_rel == 1`` and ``edge_in_band == 1``.
     """
     V = np.asarray(vertices, np.float64)
-    E, _ = unique_edges(faces)
+    E = edges(faces)
     if selection is not None:
         sel = np.asarray(selection, bool)
         E = E[sel[E[:, 0]] & sel[E[:, 1]]]

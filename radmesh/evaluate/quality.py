@@ -2,33 +2,25 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from radmesh.errors import MeshError
+from radmesh.mesh import face_quality
 
 
-def face_quality_values(vertices, faces) -> np.ndarray:
+def face_quality_values(vertices: Any, faces: Any) -> np.ndarray:
     """Per-face quality ``FQ = 4·√3·A / (ℓ1²+ℓ2²+ℓ3²)``; ``(F,) float64`` in [0,1], 1 = equilateral.
 
-    Uses ``radmesh.mesh.face_quality`` when that module is installed (same formula), so evaluation
-    and the run agree to the last bit. Degenerate faces (all edges of length 0) score 0.
+    This is :func:`radmesh.mesh.face_quality` (so evaluation and the run agree to the last bit)
+    behind this module's shape check; a degenerate face scores 0.
     """
     V = np.asarray(vertices, np.float64)
     F = np.asarray(faces, np.int64)
     if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
         raise MeshError(f"face quality needs vertices (V,3) and faces (F,3), got {V.shape} and {F.shape}")
-    try:
-        from radmesh.mesh import face_quality  # type: ignore[attr-defined]
-    except ImportError:
-        face_quality = None
-    if face_quality is not None:
-        return np.asarray(face_quality(V, F), np.float64)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)  # 2A
-    ssq = ((b - a) ** 2).sum(1) + ((c - b) ** 2).sum(1) + ((a - c) ** 2).sum(1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = np.where(ssq > 0, 2.0 * np.sqrt(3.0) * area2 / np.where(ssq > 0, ssq, 1.0), 0.0)
-    return q
+    return np.asarray(face_quality(V, F), np.float64)
 
 
 def face_quality_stats(vertices, faces, *, bins: int = 10, mask=None) -> dict:

@@ -13,6 +13,7 @@ import numpy as np
 
 from radmesh.errors import RenderError
 from radmesh.evaluate.cameras import ViewCameras
+from radmesh.mesh import vertex_normals
 
 #: Base colour of unselected geometry and highlight colour of the selection (RGB in [0,1]).
 GRAY = (0.78, 0.78, 0.80)
@@ -64,19 +65,6 @@ def _raster(px, py, pz, faces, vcol, edge_px, img, zbuf):  # pragma: no cover - 
                     img[r, c, k] = shade * (w0 * vcol[i0, k] + w1 * vcol[i1, k] + w2 * vcol[i2, k])
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(V,3) float64`` (zero-area neighbourhoods give +y)."""
-    V = np.asarray(vertices, np.float64)
-    F = np.asarray(faces, np.int64)
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    n = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(n, F[:, k], fn)
-    ln = np.linalg.norm(n, axis=1, keepdims=True)
-    out = np.where(ln > 1e-20, n / np.maximum(ln, 1e-300), np.array([0.0, 1.0, 0.0]))
-    return out
-
-
 def shade_views(vertices, faces, cameras: ViewCameras, *, resolution: int | tuple[int, int] = 256,
                 colors=None, background: float = 1.0, wireframe: bool = False,
                 ambient: float = 0.25) -> np.ndarray:
@@ -85,7 +73,8 @@ def shade_views(vertices, faces, cameras: ViewCameras, *, resolution: int | tupl
     Parameters: ``vertices (V,3)``, ``faces (F,3)`` integers; ``colors`` None (gray), an RGB triple,
     or ``(V,3)`` floats in [0,1]; ``resolution`` an int or ``(H,W)``; ``wireframe`` darkens pixels
     within ~1 px of a triangle edge. Shading is two-sided Lambert from a light at each camera plus
-    ``ambient``.
+    ``ambient`` (a vertex with no area around it gets ``ambient`` only: its normal is zero, the
+    rule of :func:`radmesh.mesh.vertex_normals`).
 
     Returns ``(n,H,W,3) uint8``, upright (row 0 is the top of the picture).
 
@@ -107,7 +96,7 @@ def shade_views(vertices, faces, cameras: ViewCameras, *, resolution: int | tupl
         base = np.broadcast_to(base, V.shape) if base.shape == (3,) else base
         if base.shape != V.shape:
             raise RenderError(f"shade_views: colors must be an RGB triple or (V,3), got {base.shape}")
-    normals = vertex_normals(V, F)
+    normals = vertex_normals(V, F)  # a vertex with no area around it has a zero normal: ambient only
     out = np.empty((len(cameras), H, W, 3), np.uint8)
     Vh = np.concatenate([V, np.ones((len(V), 1))], 1)
     Fi = np.ascontiguousarray(F)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from radmesh.device import resolve_device  # noqa: F401  (the guidance backends import it from here)
 from radmesh.errors import ConfigError
 
 _DTYPES = {"fp16": torch.float16, "float16": torch.float16, "half": torch.float16,
@@ -69,23 +70,6 @@ class Guidance(ABC):
         self.generator.set_state(g.to(torch.uint8).cpu())
         if "seed" in state:
             self.seed = int(np.asarray(state["seed"]))
-
-
-def resolve_device(device: str | torch.device | None) -> torch.device:
-    """``"auto"``/None → cuda if available else cpu; otherwise ``torch.device(device)``.
-
-    Raises ``ConfigError`` when CUDA is asked for but not available.
-    """
-    if device is None or device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError) as e:
-        raise ConfigError(f"guidance option 'device': {device!r} is not a torch device ({e})") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("guidance option 'device' is 'cuda' but this torch has no CUDA device; "
-                          "use device='cpu' or 'auto'")
-    return dev
 
 
 def resolve_dtype(dtype: str | torch.dtype | None, device: torch.device) -> torch.dtype:

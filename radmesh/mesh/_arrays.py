@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -22,10 +22,10 @@ def as_vertices(V: Any, name: str = "V") -> np.ndarray:
         V = V.detach().cpu().numpy()
     V = np.ascontiguousarray(np.asarray(V, dtype=np.float64))
     if V.ndim != 2 or V.shape[1] != 3:
-        raise MeshError(f"{name} must have shape (n, 3), got {V.shape}")
+        raise MeshError(f"{name} must have shape (V, 3), got {V.shape}")
     if not np.all(np.isfinite(V)):
         bad = np.flatnonzero(~np.all(np.isfinite(V), axis=1))
-        raise MeshError(f"{name} has non-finite coordinates at vertices {bad[:20].tolist()}"
+        raise MeshError(f"{name} has non-finite (NaN/inf) coordinates at vertices {bad[:20].tolist()}"
                         f"{' ...' if bad.size > 20 else ''}")
     return V
 
@@ -57,3 +57,27 @@ def format_indices(idx: np.ndarray, limit: int = 20) -> str:
     if idx.size > limit:
         text += f", ... ({idx.size} in total)"
     return text
+
+
+def unit_rows(X: Any, fallback: Sequence[float] = (0.0, 0.0, 0.0), eps: float = 0.0) -> Any:
+    """Rows of ``X (n,3)`` scaled to unit length; a row of length ``<= eps`` becomes ``fallback``.
+
+    The one degenerate-input rule of the normals (:func:`radmesh.mesh.vertex_normals`,
+    :func:`radmesh.mesh.face_normals`). For a tensor the result is differentiable and the rows
+    replaced by ``fallback`` get a zero gradient (never NaN).
+
+    Example
+    -------
+    >>> unit_rows(np.array([[3.0, 0, 4], [0, 0, 0]]), (0.0, 0.0, 1.0))
+    array([[0.6, 0. , 0.8],
+           [0. , 0. , 1. ]])
+    """
+    if is_tensor(X):
+        n = torch.linalg.norm(X, dim=1, keepdim=True)
+        ok = n > eps
+        fb = torch.tensor(tuple(fallback), dtype=X.dtype, device=X.device)
+        return torch.where(ok, X / torch.where(ok, n, torch.ones_like(n)), fb)
+    X = np.asarray(X, dtype=np.float64)
+    n = np.linalg.norm(X, axis=1, keepdims=True)
+    ok = n > eps
+    return np.where(ok, X / np.where(ok, n, 1.0), np.asarray(fallback, dtype=np.float64))

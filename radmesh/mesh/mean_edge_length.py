@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from radmesh.errors import MeshError
 from radmesh.mesh._arrays import as_faces, as_vertices
 from radmesh.mesh.edges import edges
 
 
-def mean_edge_length(V, F) -> float:
+def mean_edge_length(V: Any, F: Any) -> float:
     """Mean length over the unique undirected edges (each edge counted once).
 
     Parameters
@@ -20,6 +23,11 @@ def mean_edge_length(V, F) -> float:
     -------
     float
 
+    Raises
+    ------
+    MeshError
+        If the mesh has no edges (no faces): there is no length to average.
+
     Example
     -------
     >>> mean_edge_length(np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]]))
@@ -28,5 +36,5 @@ def mean_edge_length(V, F) -> float:
     V = as_vertices(V)
     E = edges(as_faces(F, len(V)))
     if len(E) == 0:
-        return 0.0
+        raise MeshError("the mesh has no edges (no faces); cannot compute a mean edge length")
     return float(np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1).mean())

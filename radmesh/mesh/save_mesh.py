@@ -2,28 +2,14 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from radmesh.atomic import atomic_write_bytes
 from radmesh.errors import MeshError
 from radmesh.mesh._arrays import as_faces, as_vertices
 from radmesh.mesh.mesh import Mesh
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _fmt_rows(prefix: str, A: np.ndarray, fmt: str) -> str:
@@ -142,15 +128,15 @@ def save_mesh(path, mesh_or_V, F=None, *, corner_uvs=None, vertex_attributes=Non
         if texture_path is not None:
             mtl_name = path.stem + ".mtl"
             tex = Path(texture_path)
-            _atomic_write_bytes(path.parent / mtl_name,
+            atomic_write_bytes(path.parent / mtl_name,
                                 f"newmtl material0\nKd 1 1 1\nmap_Kd {tex.resolve()}\n".encode())
-        _atomic_write_bytes(path, _obj_bytes(V, Fa, corner_uvs, mtl_name))
+        atomic_write_bytes(path, _obj_bytes(V, Fa, corner_uvs, mtl_name))
     elif suffix == ".ply":
-        _atomic_write_bytes(path, _ply_bytes(V, Fa, vertex_attributes))
+        atomic_write_bytes(path, _ply_bytes(V, Fa, vertex_attributes))
     elif suffix in (".off", ".stl"):
         import trimesh
         tm = trimesh.Trimesh(V, Fa, process=False)
-        _atomic_write_bytes(path, tm.export(file_type=suffix[1:]) if suffix == ".stl"
+        atomic_write_bytes(path, tm.export(file_type=suffix[1:]) if suffix == ".stl"
                             else tm.export(file_type="off").encode())
     else:
         raise MeshError(f"unsupported mesh format {path.suffix!r} for {path}; use .obj, .ply, "

@@ -34,20 +34,25 @@ ALBEDO = 0.5
 GRAZING = 0.1  # below this n·v the shading normal bends toward the geometric normal
 
 
+#: The renderer's degenerate-normal rule (that of its fused CPU kernel): a vertex or face whose
+#: summed cross product is no longer than this faces +z, so it still shades.
+DEGENERATE_NORMAL = (0.0, 0.0, 1.0)
+DEGENERATE_EPS = 1e-20
+
+
 def vertex_normals(V: torch.Tensor, F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Area-weighted unit vertex normals (V,3) (degenerate → (0,0,1)) and unit face normals
-    (F,3), differentiable. ``V`` (V,3) float, ``F`` (F,3) int64."""
-    v0, v1, v2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    fn = torch.linalg.cross(v1 - v0, v2 - v0)  # length = 2·area
-    vn = torch.zeros_like(V)
-    for k in range(3):
-        vn = vn.index_add(0, F[:, k], fn)
-    def unit(x):
-        n = x.norm(dim=1, keepdim=True)
-        ok = n > 1e-20
-        fallback = torch.tensor([0.0, 0.0, 1.0], dtype=x.dtype, device=x.device)
-        return torch.where(ok, x / n.clamp_min(1e-20), fallback)
-    return unit(vn), unit(fn)
+    """Area-weighted unit vertex normals (V,3) and unit face normals (F,3), differentiable:
+    :func:`radmesh.mesh.vertex_normals` and :func:`radmesh.mesh.face_normals` with the renderer's
+    rule for degenerate input (+z below ``DEGENERATE_EPS``). ``V`` (V,3) float, ``F`` (F,3) int64.
+
+    Example
+    -------
+    >>> vn, fn = vertex_normals(torch.eye(3), torch.tensor([[0, 1, 2]]))  # doctest: +SKIP
+    """
+    from radmesh.mesh import face_normals, vertex_normals as mesh_vertex_normals
+
+    return (mesh_vertex_normals(V, F, fallback=DEGENERATE_NORMAL, eps=DEGENERATE_EPS),
+            face_normals(V, F, fallback=DEGENERATE_NORMAL, eps=DEGENERATE_EPS))
 
 
 class _NormalsCPU(torch.autograd.Function):
