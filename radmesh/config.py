@@ -798,11 +798,9 @@ class RunConfig(_Section):
         """``device`` with ``"auto"`` resolved: ``"cuda"`` when torch sees a GPU, else ``"cpu"``."""
         if self.device != "auto":
             return self.device
-        try:
-            import torch
-        except ImportError:  # pragma: no cover - torch is a hard dependency
-            return "cpu"
-        return "cuda" if torch.cuda.is_available() else "cpu"
+        from radmesh.device import resolve_device
+
+        return resolve_device("auto").type
 
     def guidance_options(self) -> dict[str, Any]:
         """Keyword arguments for ``radmesh.guidance.make_guidance(cfg.guidance.kind, **opts)``:

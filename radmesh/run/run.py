@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from radmesh.device import resolve_device
 from radmesh.errors import MeshError, RunError
 from radmesh.run.adam import Adam
 from radmesh.run.state import (blob_tensor, history_from_json, history_json, read_state,
@@ -28,17 +29,6 @@ from radmesh.run.state import (blob_tensor, history_from_json, history_json, rea
 from radmesh.run.types import EpochInfo, Snapshot
 from radmesh.schedule import Schedule
 from radmesh.selection import selection_mask
-
-
-def resolve_device(name: str) -> torch.device:
-    """``"auto"`` picks CUDA when available; anything else is passed to ``torch.device``."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(name)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise RunError(f"device {name!r} was requested but CUDA is not available here; "
-                       "set device = \"cpu\" or \"auto\" (e.g. --set device=auto)")
-    return dev
 
 
 def _mesh_arrays(mesh: Any) -> tuple[np.ndarray, np.ndarray, str | None]:
