@@ -2,7 +2,7 @@
 
 A crash or a full disk never leaves a half-written file in place: either the old file or the new
 one is there. Failures raise ``RunError`` naming the path and the cause, and the temporary file is
-removed.
+removed. New files get the usual mode (0o666 less the umask).
 
 Example
 -------
@@ -15,9 +15,10 @@ Example
 
 from __future__ import annotations
 
+import errno
 import io
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Callable
 
@@ -29,8 +30,11 @@ from radmesh.errors import RunError
 def atomic_write(path: str | Path, writer: Callable[[io.BufferedWriter], None]) -> None:
     """Call ``writer(fileobj)`` on a temporary file next to ``path``, then rename it onto ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = _create_temp(path)
+    except OSError as e:
+        raise RunError(f"could not write {path}: {e.strerror or e}{_hint(e)}") from None
     try:
         with os.fdopen(fd, "wb") as f:
             writer(f)
@@ -42,14 +46,29 @@ def atomic_write(path: str | Path, writer: Callable[[io.BufferedWriter], None]) 
             os.unlink(tmp)
         except OSError:
             pass
-        hint = " (the disk is full: free some space; the previous file is kept)" if e.errno == 28 else ""
-        raise RunError(f"could not write {path}: {e.strerror or e}{hint}") from None
+        raise RunError(f"could not write {path}: {e.strerror or e}{_hint(e)}") from None
     except BaseException:
         try:
             os.unlink(tmp)
         except OSError:
             pass
         raise
+
+
+def _hint(e: OSError) -> str:
+    return " (the disk is full: free some space; the previous file is kept)" if e.errno == errno.ENOSPC else ""
+
+
+def _create_temp(path: Path) -> tuple[int, str]:
+    """A new temporary file next to ``path``, created with mode 0o666 less the umask (as ``open``
+    would create ``path`` itself; ``tempfile.mkstemp`` would make it 0o600)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    while True:
+        tmp = str(path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp")
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

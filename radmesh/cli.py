@@ -152,7 +152,7 @@ def cmd_run(a: argparse.Namespace) -> int:
     mesh, sel, cfg = run_inputs(a)
     guidance = make_guidance(cfg.guidance.kind, **cfg.guidance_options())
     out = Path(a.out)
-    with RunLock(_out_folder(out)) as lock:
+    with RunLock(_out_folder(out), command=f"radmesh run {a.mesh} --out {a.out}") as lock:
         if snapshot_files(out):
             print(f"error: {out} already holds a run; continue it with `radmesh resume {out}` or choose "
                   "another --out", file=sys.stderr)
@@ -178,8 +178,21 @@ def _out_folder(out: Path) -> Path:
 
 def cmd_resume(a: argparse.Namespace) -> int:
     from radmesh.run import Run
+    from radmesh.run.lock import RunLock
 
-    run = Run.resume(a.dir)
+    if not Path(a.dir).is_dir():
+        from radmesh.errors import RunError
+
+        raise RunError(f"{a.dir} is not a run folder")
+    lock = RunLock(a.dir, command=f"radmesh resume {a.dir}").acquire()
+    try:
+        run = Run.resume(a.dir, lock=lock)
+        return _resumed(run, a)
+    finally:
+        lock.release()
+
+
+def _resumed(run, a: argparse.Namespace) -> int:
     for path, why in run.skipped:
         print(f"warning: skipped the damaged {path.name.removesuffix('.damaged')} ({why}); kept as {path}",
               file=sys.stderr)

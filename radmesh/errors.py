@@ -32,3 +32,21 @@ class RenderError(RadmeshError, RuntimeError):
 
 class RunError(RadmeshError, RuntimeError):
     """An optimization run cannot continue (NaN geometry, unreadable run directory)."""
+
+
+class RunLocked(RunError):
+    """Another process (or another open run/session in this one) is writing the same folder. The
+    message names the holder's pid, host and command when its lock file records them."""
+
+
+class DamagedFile(RunError):
+    """A run, snapshot or session file is damaged (truncated, altered, unreadable): its checksum
+    or archive no longer matches what was written. ``path`` is the file, ``reason`` what is wrong."""
+
+    def __init__(self, path: object, reason: str) -> None:
+        self.path, self.reason = path, reason
+        where = f"{path} is damaged: " if path is not None else ""
+        super().__init__(f"{where}{reason}")
+
+    def __reduce__(self) -> tuple:
+        return (type(self), (self.path, self.reason))

@@ -14,9 +14,10 @@ The CLI and the viewer drive the same object: ``while not run.done: run.step()``
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -24,8 +25,10 @@ import torch
 from radmesh.device import resolve_device
 from radmesh.errors import MeshError, RunError
 from radmesh.run.adam import Adam
-from radmesh.run.state import (blob_tensor, history_from_json, history_json, read_state,
-                               snapshot_files, tensor_blob, write_state)
+from radmesh.run.lock import RunLock
+from radmesh.run.schema import (CHECKPOINT, SNAPSHOT_DIR, checksum_path, parse_snapshot_name, remove,
+                                snapshot_files, snapshot_name)
+from radmesh.run.state import RunState, read_state, state_arrays, write_state
 from radmesh.run.types import EpochInfo, Snapshot
 from radmesh.schedule import Schedule
 from radmesh.selection import selection_mask
@@ -51,6 +54,168 @@ def _mesh_arrays(mesh: Any) -> tuple[np.ndarray, np.ndarray, str | None]:
     return V, F, (str(src) if src is not None else None)
 
 
+def _hold(out_dir: str | Path | None, lock: RunLock | None) -> RunLock | None:
+    """Take the lock of ``out_dir`` unless ``lock`` (already held for it) is given; returns the lock
+    taken here (which the run then owns), or None."""
+    if out_dir is None:
+        return None
+    if lock is not None:
+        if not lock.held or Path(lock.directory).resolve() != Path(out_dir).resolve():
+            raise RunError(f"the lock passed for {out_dir} is not held for that folder")
+        return None
+    return RunLock(out_dir).acquire()
+
+
+class _Remeshed(NamedTuple):
+    vertices: np.ndarray
+    faces: np.ndarray
+    selection: np.ndarray
+    face_origin: np.ndarray
+    original_xyz: np.ndarray
+    moments: tuple[np.ndarray, np.ndarray] | None
+    target_length: float
+
+
+def _remesh(config: Any, V: np.ndarray, F: np.ndarray, sel: np.ndarray, *, index: int, avglen: float,
+            face_origin: np.ndarray, original_xyz: np.ndarray, original: tuple[np.ndarray, np.ndarray],
+            moments: tuple[np.ndarray, np.ndarray] | None) -> _Remeshed:
+    """Remesh (V,F) inside ``sel`` as remesh ``index`` (0: the initial one), carrying the original
+    surface points ``original_xyz (V,3)`` and the Adam ``moments`` (each (V,6), or None) as
+    barycentric attributes. ``face_origin (F,)`` maps faces to the original faces ``original``."""
+    from radmesh.preprocess import remesh_target_length
+    from radmesh.remesh import remesh
+
+    rc = config.remesh
+    iters = rc.init_iterations if index == 0 else rc.iterations
+    # schedule "once": the single (initial) remesh goes straight to the periodic run's last target
+    L = float(remesh_target_length(rc, rc.final_index(config.epochs) if rc.schedule == "once" else index,
+                                   avglen))
+    sizing: Any = L
+    if rc.sizing == "curvature":
+        from radmesh.remesh.sizing import curvature_sizing
+
+        sizing = curvature_sizing(V, F, L, selection=sel, min_ratio=rc.sizing_min_ratio,
+                                  max_ratio=rc.sizing_max_ratio)
+    cols = [original_xyz] if moments is None else [moments[0], moments[1], original_xyz]
+    attrs = np.concatenate(cols, axis=1).astype(np.float64)
+    res = remesh(V, F, sizing, iterations=iters, selection=sel if not sel.all() else None,
+                 attributes=attrs, smooth=rc.smooth)
+    A = res.attributes
+    oxyz = _project_to_original(A[:, -3:], res.selection, *original)
+    fo = np.asarray(res.face_origin, dtype=np.int64)
+    new_origin = np.where(fo >= 0, face_origin[np.clip(fo, 0, None)], -1).astype(np.int64)
+    carried = (A[:, 0:6], np.clip(A[:, 6:12], 0, None)) if moments is not None else None
+    return _Remeshed(np.asarray(res.vertices, dtype=np.float64), np.asarray(res.faces, dtype=np.int64),
+                     np.asarray(res.selection, dtype=bool), new_origin, oxyz, carried, L)
+
+
+def _project_to_original(P: np.ndarray, sel: np.ndarray, V0: np.ndarray, F0: np.ndarray) -> np.ndarray:
+    """Snap interpolated original-surface points of selected vertices back onto the original mesh."""
+    import igl
+
+    P = np.array(P, dtype=np.float64)
+    idx = np.flatnonzero(sel)
+    if len(idx):
+        _, _, C = igl.point_mesh_squared_distance(np.ascontiguousarray(P[idx]), V0, F0)
+        P[idx] = C
+    return P
+
+
+def initial_state(mesh: Any, selection: Any, config: Any, *, normalization: Any = None) -> RunState:
+    """The state of a run before its first epoch: the input normalized, inflated (local preset) and
+    remeshed once (``remesh.enabled``), with Adam at zero and the RNG unseeded (``config.seed``).
+
+    Parameters and frames as in :class:`Run`. Raises ``MeshError`` / ``SelectionError`` on bad input.
+    """
+    from radmesh.mesh import mean_edge_length, normalize
+    from radmesh.preprocess import inflate, inflation_amount, selection_volume
+
+    V, F, source_path = _mesh_arrays(mesh)
+    sel = selection_mask(selection, len(V), require_nonempty=True)
+    if normalization is None:
+        Vn, normalization = normalize(V)
+        Vn = np.asarray(Vn, dtype=np.float64)
+    else:
+        Vn = V
+    local = not bool(sel.all())
+    avglen = float(mean_edge_length(Vn, F))
+    t0 = time.perf_counter()
+    Vb = Vn
+    volume = float(selection_volume(Vn, F, sel)) if local else None
+    inflation = 0.0
+    if local and config.inflate.enabled:
+        ic = config.inflate
+        amount = ic.amount if ic.amount is not None else inflation_amount(volume, a=ic.a, b=ic.b, cap=ic.cap)
+        Vb = inflate(Vn, F, sel, amount, erode_iters=ic.erode_iters, erode_lambda=ic.erode_lambda,
+                     offset_smooth_iters=ic.offset_smooth_iters, offset_lambda=ic.offset_lambda)
+        inflation = float(amount)
+    face_origin = np.arange(len(F), dtype=np.int64)
+    original_xyz = Vn.copy()
+    avglen_post_init, target_length = avglen, None
+    Fb, selb = F, sel
+    if config.remesh.enabled:
+        ref = float(mean_edge_length(Vb, F)) if config.remesh.use_avglen == "inflated" else avglen
+        r = _remesh(config, Vb, F, sel, index=0, avglen=ref, face_origin=face_origin,
+                    original_xyz=original_xyz, original=(Vn, F), moments=None)
+        Vb, Fb, selb, face_origin, original_xyz = r.vertices, r.faces, r.selection, r.face_origin, r.original_xyz
+        avglen_post_init, target_length = float(mean_edge_length(Vb, Fb)), r.target_length
+    return RunState(config=config, normalization=normalization, source_path=source_path,
+                    original_vertices=Vn, original_faces=F, original_selection=sel, avglen=avglen,
+                    avglen_post_init=avglen_post_init, inflation=inflation, selection_volume=volume,
+                    vertices=np.ascontiguousarray(Vb, dtype=np.float64), faces=Fb, selection=selb,
+                    face_origin=face_origin, original_xyz=original_xyz,
+                    preprocess_seconds=time.perf_counter() - t0, last_target_length=target_length)
+
+
+def _newest_state(run_dir: Path) -> tuple[RunState, Path, list[tuple[Path, str]]]:
+    """The latest intact state of a run folder (checkpoint or snapshot), its file, and the damaged
+    files passed over on the way as (path, reason)."""
+    skipped: list[tuple[Path, str]] = []
+    ck_state = None
+    ck = run_dir / CHECKPOINT
+    if ck.exists():
+        try:
+            ck_state = read_state(ck)
+        except RunError as e:
+            skipped.append((ck, getattr(e, "reason", str(e))))
+    for p in reversed(snapshot_files(run_dir)):
+        epoch = parse_snapshot_name(p.name)[1]
+        if ck_state is not None and ck_state.epoch >= epoch:
+            break
+        try:
+            return read_state(p), p, skipped
+        except RunError as e:
+            skipped.append((p, getattr(e, "reason", str(e))))
+    if ck_state is not None:
+        return ck_state, ck, skipped
+    if skipped:
+        raise RunError(f"no intact state to resume {run_dir} from: "
+                       + "; ".join(f"{p.name}: {why}" for p, why in skipped))
+    raise RunError(f"{run_dir} holds no snapshot or checkpoint to resume from (expected "
+                   f"{run_dir / SNAPSHOT_DIR}/rmsh*-epoch*.npz)")
+
+
+def _set_aside(path: Path) -> Path:
+    """Rename a damaged file (and its checksum) to ``NAME.damaged[.N]`` so that nothing overwrites
+    it; returns the new path (the old one if it cannot be renamed)."""
+    dst = path.with_name(path.name + ".damaged")
+    n = 1
+    while dst.exists():
+        dst = path.with_name(f"{path.name}.damaged.{n}")
+        n += 1
+    try:
+        os.replace(path, dst)
+    except OSError:
+        return path
+    side = checksum_path(path)
+    if side.exists():
+        try:
+            os.replace(side, checksum_path(dst))
+        except OSError:
+            pass
+    return dst
+
+
 class Run:
     """One remesh-aware optimization. See the module docstring for the loop.
 
@@ -66,71 +231,120 @@ class Run:
     """
 
     def __init__(self, mesh: Any, selection: Any, config: Any, guidance: Any, *,
-                 out_dir: str | Path | None = None, normalization: Any = None) -> None:
-        from radmesh.mesh import mean_edge_length, normalize
-        from radmesh.preprocess import inflate, inflation_amount, selection_volume
-
+                 out_dir: str | Path | None = None, normalization: Any = None,
+                 lock: RunLock | None = None) -> None:
         config.validate()
-        self._setup(config, guidance, out_dir)
-        V, F, self.source_path = _mesh_arrays(mesh)
-        sel = selection_mask(selection, len(V), require_nonempty=True)
-        if normalization is None:
-            Vn, self.normalization = normalize(V)
-            Vn = np.asarray(Vn, dtype=np.float64)
-        else:
-            Vn, self.normalization = V, normalization
-        self.original_vertices, self.original_faces, self.original_selection = Vn, F, sel
-        self._attach_guidance()  # once per run: the guidance maps its reference into this frame
-        self.local = not bool(sel.all())
-        self.avglen = float(mean_edge_length(Vn, F))
+        resolve_device(config.device)  # a bad device fails before the preprocessing
+        own = _hold(out_dir, lock)
+        try:
+            state = initial_state(mesh, selection, config, normalization=normalization)
+            self._enter(state, guidance, out_dir, own or lock)
+            self._take_snapshot(index=0, epoch=0)
+            self._write_config()
+        except BaseException:
+            if own is not None:
+                own.release()
+            raise
+        self._own_lock = own
 
-        t0 = time.perf_counter()
-        Vb = Vn
-        self.selection_volume = float(selection_volume(Vn, F, sel)) if self.local else None
-        if self.local and config.inflate.enabled:
-            ic = config.inflate
-            amount = ic.amount if ic.amount is not None else inflation_amount(
-                self.selection_volume, a=ic.a, b=ic.b, cap=ic.cap)
-            Vb = inflate(Vn, F, sel, amount, erode_iters=ic.erode_iters, erode_lambda=ic.erode_lambda,
-                         offset_smooth_iters=ic.offset_smooth_iters, offset_lambda=ic.offset_lambda)
-            self.inflation = float(amount)
-        else:
-            self.inflation = 0.0
-        self.face_origin = np.arange(len(F), dtype=np.int64)
-        self.original_xyz = Vn.copy()
-        if config.remesh.enabled:
-            Vb, F, sel = self._remesh_mesh(Vb, F, sel, index=0, moments=None)
-        self._build_base(Vb, F, sel)
-        self.adam = self._new_adam(None, None, 0)
-        self.preprocess_seconds = time.perf_counter() - t0
-        self._take_snapshot(index=0, epoch=0)
-        self._write_config()
+    @classmethod
+    def from_state(cls, state: RunState, guidance: Any, *, out_dir: str | Path | None = None,
+                   lock: RunLock | None = None) -> "Run":
+        """A run that continues from ``state`` (between two epochs), writing to ``out_dir``.
+
+        ``lock``: the held ``RunLock`` of ``out_dir``, or None to take one here (released by
+        :meth:`finish` or :meth:`close`)."""
+        own = _hold(out_dir, lock)
+        self = cls.__new__(cls)
+        try:
+            self._enter(state, guidance, out_dir, own or lock)
+        except BaseException:
+            if own is not None:
+                own.release()
+            raise
+        self._own_lock = own
+        return self
 
     # ------------------------------------------------------------------ set-up helpers
-    def _setup(self, config: Any, guidance: Any, out_dir: str | Path | None) -> None:
+    def _enter(self, state: RunState, guidance: Any, out_dir: str | Path | None, lock: RunLock | None,
+               *, attach: bool = True) -> None:
+        """Make this object the run of ``state``: the one place where a run's fields are set."""
+        config = state.config
         self.config = config
         self.device = resolve_device(config.device)
         self.guidance = guidance
         self.out_dir = Path(out_dir) if out_dir is not None else None
-        self.epoch = 0
+        self._lock = lock
         self.total_epochs = int(config.epochs)
-        self.remesh_count = 0
-        self.history: list[EpochInfo] = []
-        self.snapshots: list[Snapshot] = []
-        self.nan_grad_total = 0
-        self.generator = torch.Generator(device="cpu")
-        self.generator.manual_seed(int(config.seed))
         oc = config.optim
         self._lr = Schedule.parse(oc.lr_schedule) if oc.lr_schedule else Schedule.parse(repr(float(oc.lr)))
         self._target_schedule = Schedule.parse(config.remesh.target_schedule)
+        self.normalization = state.normalization
+        if attach:
+            self._attach_guidance()  # once per run: the guidance maps its reference into this frame
+        self.source_path = state.source_path
+        self.original_vertices = state.original_vertices
+        self.original_faces = state.original_faces
+        self.original_selection = state.original_selection
+        self.local = not bool(state.original_selection.all())
+        self.avglen = float(state.avglen)
+        self.avglen_post_init = float(state.avglen_post_init)
+        self.inflation = float(state.inflation)
+        self.selection_volume = state.selection_volume
+        self.face_origin = state.face_origin
+        self.original_xyz = state.original_xyz
+        self.epoch = int(state.epoch)
+        self.remesh_count = int(state.remesh_count)
+        self.history: list[EpochInfo] = list(state.history)
+        self.snapshots: list[Snapshot] = list(state.snapshots)
+        self.nan_grad_total = int(state.nan_grad_total)
+        self.seconds = float(state.seconds)
+        self.preprocess_seconds = float(state.preprocess_seconds)
+        self.last_target_length = state.last_target_length
+        self.generator = torch.Generator(device="cpu")
+        if state.rng is None:
+            self.generator.manual_seed(int(config.seed))
+        else:
+            self.generator.set_state(state.rng)
+        if state.guidance_rng is not None and hasattr(guidance, "set_rng_state"):
+            guidance.set_rng_state(state.guidance_rng)
+        self._build_base(state.vertices, state.faces, state.selection)
+        if state.q is not None:
+            with torch.no_grad():
+                self.q.copy_(torch.as_tensor(state.q, dtype=self.q.dtype))
+            self._current = np.asarray(state.current, dtype=np.float64)
+        as_t = (lambda a: None if a is None else torch.as_tensor(a, dtype=self.q.dtype, device=self.device))
+        self.adam = self._new_adam(as_t(state.exp_avg), as_t(state.exp_avg_sq), int(state.adam_step))
         self._last_images: torch.Tensor | None = None
-        self._current: np.ndarray | None = None
         self._log_header_written = False
         self._log_names: list[str] = []
-        self.seconds = 0.0
-        self.preprocess_seconds = 0.0
+        self.resumed_from: Path | None = None
+        self.skipped: list[tuple[Path, str]] = []
         if self.out_dir is not None:
-            (self.out_dir / "snapshots").mkdir(parents=True, exist_ok=True)
+            try:
+                (self.out_dir / SNAPSHOT_DIR).mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise RunError(f"cannot write the run folder {self.out_dir}: {e.strerror or e}") from None
+
+    def state(self) -> RunState:
+        """This run between two epochs (call it between :meth:`step` calls). The arrays are shared
+        with the run, which replaces rather than changes them; tensors and RNG states are copies."""
+        grng = getattr(self.guidance, "rng_state", None)
+        return RunState(
+            config=self.config, normalization=self.normalization, source_path=self.source_path,
+            original_vertices=self.original_vertices, original_faces=self.original_faces,
+            original_selection=self.original_selection, avglen=self.avglen,
+            avglen_post_init=self.avglen_post_init, inflation=self.inflation,
+            selection_volume=self.selection_volume, vertices=self.base_vertices, faces=self.faces,
+            selection=self.selection, face_origin=self.face_origin, original_xyz=self.original_xyz,
+            epoch=self.epoch, remesh_count=self.remesh_count, history=list(self.history),
+            exp_avg=self.adam.exp_avg.detach().clone(), exp_avg_sq=self.adam.exp_avg_sq.detach().clone(),
+            adam_step=self.adam.step_count, rng=self.generator.get_state(),
+            guidance_rng=grng() if grng is not None else None,
+            q=self.q.detach().clone(), current=self.vertices,
+            nan_grad_total=self.nan_grad_total, seconds=self.seconds,
+            preprocess_seconds=self.preprocess_seconds, last_target_length=self.last_target_length,
+            snapshots=list(self.snapshots))
 
     def _attach_guidance(self) -> None:
         attach = getattr(self.guidance, "attach", None)
@@ -141,7 +355,7 @@ class Run:
         from radmesh.deform import ScaleClamp
 
         c = self.config.deform.scale_clamp
-        return ScaleClamp.from_config(c)
+        return ScaleClamp.from_config(c, enabled=self.config.deform.scale)
 
     def _build_base(self, V: np.ndarray, F: np.ndarray, sel: np.ndarray) -> None:
         """Make (V, F, sel) the base mesh: new deformer, new q at rest."""
@@ -166,65 +380,34 @@ class Run:
         return Adam(self.q, lr=self._lr(max(self.epoch + 1, 1)), betas=tuple(oc.betas), eps=oc.eps,
                     exp_avg=exp_avg, exp_avg_sq=exp_avg_sq, step=step)
 
-    def _target_length(self, index: int) -> float:
-        from radmesh.preprocess import remesh_target_length
-
-        return float(remesh_target_length(self.config.remesh, index, self._avglen_for_remesh()))
-
     def _avglen_for_remesh(self) -> float:
-        mode = self.config.remesh.use_avglen
-        if mode == "original" or not hasattr(self, "base_vertices"):
-            return self.avglen
-        if mode == "post_init_remesh":
-            return self.avglen_post_init
         from radmesh.mesh import mean_edge_length
+        from radmesh.preprocess import reference_avglen
 
-        return float(mean_edge_length(self.base_vertices, self.faces))
+        if self.config.remesh.use_avglen == "inflated":
+            return self._inflated_avglen()
+        latest = (float(mean_edge_length(self.base_vertices, self.faces))
+                  if self.config.remesh.use_avglen == "latest" else None)
+        return reference_avglen(self.config.remesh, original=self.avglen,
+                                post_init_remesh=self.avglen_post_init, latest=latest)
 
-    def _remesh_mesh(self, V: np.ndarray, F: np.ndarray, sel: np.ndarray, *, index: int,
-                     moments: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Remesh (V,F) inside ``sel``; update face_origin, original_xyz and return the new mesh.
-
-        ``moments``: Adam (exp_avg, exp_avg_sq), each (V,6), carried as attributes; the carried values
-        are left in ``self._carried``.
-        """
-        from radmesh.remesh import remesh
-
-        rc = self.config.remesh
-        iters = rc.init_iterations if index == 0 else rc.iterations
-        L = self._target_length(index)
-        cols = [self.original_xyz]
-        if moments is not None:
-            cols = [moments[0], moments[1], self.original_xyz]
-        attrs = np.concatenate(cols, axis=1).astype(np.float64)
-        res = remesh(V, F, L, iterations=iters, selection=sel if not sel.all() else None,
-                     attributes=attrs, smooth=rc.smooth)
-        A = res.attributes
-        oxyz = A[:, -3:]
-        self.original_xyz = self._project_to_original(oxyz, res.selection)
-        fo = np.asarray(res.face_origin, dtype=np.int64)
-        new_origin = np.where(fo >= 0, self.face_origin[np.clip(fo, 0, None)], -1)
-        self.face_origin = new_origin.astype(np.int64)
-        self._carried = (A[:, 0:6], np.clip(A[:, 6:12], 0, None)) if moments is not None else None
-        self.last_target_length = L
-        if index == 0:
+    def _inflated_avglen(self) -> float:
+        """Mean edge length of the input after inflation (``remesh.use_avglen = "inflated"``),
+        recomputed once from the input and the stored inflation amount (inflation is
+        deterministic), so no extra state is saved."""
+        cached = getattr(self, "_avglen_inflated", None)
+        if cached is None:
             from radmesh.mesh import mean_edge_length
+            from radmesh.preprocess import inflate
 
-            self.avglen_post_init = float(mean_edge_length(res.vertices, res.faces))
-        return (np.asarray(res.vertices, dtype=np.float64), np.asarray(res.faces, dtype=np.int64),
-                np.asarray(res.selection, dtype=bool))
-
-    def _project_to_original(self, P: np.ndarray, sel: np.ndarray) -> np.ndarray:
-        """Snap interpolated original-surface points of selected vertices back onto the original mesh."""
-        import igl
-
-        P = np.array(P, dtype=np.float64)
-        idx = np.flatnonzero(sel)
-        if len(idx):
-            _, _, C = igl.point_mesh_squared_distance(np.ascontiguousarray(P[idx]), self.original_vertices,
-                                                      self.original_faces)
-            P[idx] = C
-        return P
+            V0 = self.original_vertices
+            if self.inflation > 0:
+                ic = self.config.inflate
+                V0 = inflate(V0, self.original_faces, self.original_selection, self.inflation,
+                             erode_iters=ic.erode_iters, erode_lambda=ic.erode_lambda,
+                             offset_smooth_iters=ic.offset_smooth_iters, offset_lambda=ic.offset_lambda)
+            cached = self._avglen_inflated = float(mean_edge_length(V0, self.original_faces))
+        return cached
 
     # ------------------------------------------------------------------ the loop
     @property
@@ -260,11 +443,24 @@ class Run:
         return cams, lights
 
     def step(self) -> EpochInfo:
-        """Run one epoch and return what it did."""
-        from radmesh.render import render_views
+        """Run one epoch and return what it did.
 
+        An epoch happens whole or not at all: if anything interrupts it (Ctrl-C, a full disk, NaN
+        geometry), the run goes back to the state before the epoch and the exception propagates,
+        so :meth:`save` then writes a state between two epochs."""
         if self.done:
             raise RunError(f"the run is finished ({self.epoch}/{self.total_epochs} epochs)")
+        before, images = self.state(), self._last_images
+        try:
+            return self._epoch()
+        except BaseException:
+            self._enter(before, self.guidance, self.out_dir, self._lock, attach=False)
+            self._last_images = images
+            raise
+
+    def _epoch(self) -> EpochInfo:
+        from radmesh.render import render_views
+
         t_start = time.perf_counter()
         epoch = self.epoch + 1
         oc, rc = self.config.optim, self.config.render
@@ -331,7 +527,8 @@ class Run:
 
         remeshed, rindex = False, None
         rcfg = self.config.remesh
-        if rcfg.enabled and (epoch % rcfg.every == 0 or epoch == self.total_epochs):
+        if rcfg.enabled and rcfg.schedule == "periodic" and (epoch % rcfg.every == 0
+                                                               or epoch == self.total_epochs):
             t = time.perf_counter()
             rindex = self._remesh_now()
             remeshed = True
@@ -342,9 +539,9 @@ class Run:
                          vertices=int(len(self.base_vertices)), seconds=seconds, remeshed=remeshed,
                          remesh_index=rindex, nan_grads=nan_grads, lr=lr, timings=tm)
         self.history.append(info)
-        self._append_log(info)
         if remeshed:
             self._take_snapshot(index=rindex, epoch=epoch)
+        self._append_log(info)
         return info
 
     def _nan_stop(self, epoch: int) -> None:
@@ -359,11 +556,15 @@ class Run:
         carry = self.config.remesh.interpolate_optimizer_state
         moments = (self.adam.exp_avg.detach().cpu().numpy().astype(np.float64),
                    self.adam.exp_avg_sq.detach().cpu().numpy().astype(np.float64)) if carry else None
-        V, F, sel = self._remesh_mesh(self._current, self.faces, self.selection, index=index, moments=moments)
+        r = _remesh(self.config, self._current, self.faces, self.selection, index=index,
+                    avglen=self._avglen_for_remesh(), face_origin=self.face_origin,
+                    original_xyz=self.original_xyz, original=(self.original_vertices, self.original_faces),
+                    moments=moments)
         step = self.adam.step_count
-        self._build_base(V, F, sel)
+        self.face_origin, self.original_xyz, self.last_target_length = r.face_origin, r.original_xyz, r.target_length
+        self._build_base(r.vertices, r.faces, r.selection)
         if carry:
-            m, v = (torch.as_tensor(a, dtype=self.q.dtype, device=self.device) for a in self._carried)
+            m, v = (torch.as_tensor(a, dtype=self.q.dtype, device=self.device) for a in r.moments)
             self.adam = self._new_adam(m, v, step)
         else:
             self.adam = self._new_adam(None, None, 0)
@@ -385,69 +586,52 @@ class Run:
         return self.finish()
 
     # ------------------------------------------------------------------ persistence
-    def _state_arrays(self, *, with_q: bool, layers: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
-        d: dict[str, Any] = {
-            "deform_by_csd_cfg": self.config.to_json(),
-            "dataset_cfg": json.dumps({"mesh": self.source_path, "local": self.local}),
-            "deformed_verts": self.base_vertices,
-            "deformed_faces": self.faces,
-            "original_verts": self.original_vertices,
-            "original_faces": self.original_faces,
-            "new2old_fi": self.face_origin,
-            "original_vsel": self.original_selection,
-            "deformed_vsel": self.selection,
-            "original_geometry_xyz_for_current_triangles": self.original_xyz,
-            "radmesh_remesh_index": np.int64(self.remesh_count),
-            "radmesh_epoch": np.int64(self.epoch),
-            "radmesh_normalization": json.dumps(self.normalization.to_dict()),
-            "radmesh_exp_avg": self.adam.exp_avg,
-            "radmesh_exp_avg_sq": self.adam.exp_avg_sq,
-            "radmesh_adam_step": np.int64(self.adam.step_count),
-            "radmesh_rng": tensor_blob(self.generator.get_state()),
-            "radmesh_history": history_json(self.history),
-            "radmesh_avglen": np.float64(self.avglen),
-            "radmesh_avglen_post_init": np.float64(getattr(self, "avglen_post_init", self.avglen)),
-            "radmesh_misc": json.dumps({"inflation": self.inflation, "selection_volume": self.selection_volume,
-                                        "nan_grad_total": self.nan_grad_total, "seconds": self.seconds,
-                                        "preprocess_seconds": self.preprocess_seconds,
-                                        "source_path": self.source_path}),
-        }
-        for name, arr in (layers or {}).items():
-            d[f"layer_{name}"] = arr
-        grng = getattr(self.guidance, "rng_state", None)
-        if grng is not None:
-            d["radmesh_guidance_rng"] = tensor_blob(grng())
-        if with_q:
-            d["radmesh_q"] = self.q.detach()
-            d["radmesh_current"] = self.vertices
-        return d
-
     def _take_snapshot(self, index: int, epoch: int) -> None:
         path = None
         layers = self.layers()
         if self.out_dir is not None:
-            path = self.out_dir / "snapshots" / f"rmsh{index}-epoch{epoch}.npz"
-            write_state(path, self._state_arrays(with_q=False, layers=layers))
-            ck = self.out_dir / "checkpoint.npz"
-            if ck.exists():
-                ck.unlink()  # the snapshot is newer
+            from dataclasses import replace
+
+            path = self.out_dir / SNAPSHOT_DIR / snapshot_name(index, epoch)
+            write_state(path, state_arrays(replace(self.state(), q=None, current=None), layers=layers))
+            remove(self.out_dir / CHECKPOINT)  # the snapshot is newer
         self.snapshots.append(Snapshot(index, epoch, self.base_vertices.copy(), self.faces.copy(),
                                        self.selection.copy(), self.face_origin.copy(),
                                        self.original_xyz.copy(), path, layers))
 
     def save(self, dir: str | Path | None = None) -> Path:
-        """Write a resumable checkpoint of the current state (any epoch) and the log."""
+        """Write a resumable checkpoint of the current state and the log (between two epochs, which
+        is whenever :meth:`step` is not running). ``dir``: another folder to write it to (locked
+        while it is written); a run without an output folder adopts ``dir`` as its own."""
         out = Path(dir) if dir is not None else self.out_dir
         if out is None:
             raise RunError("this run has no output folder; pass save(dir)")
         if self.out_dir is None:
+            self._own_lock = self._lock = RunLock(out).acquire()
             self.out_dir = out
-            (out / "snapshots").mkdir(parents=True, exist_ok=True)
+            (out / SNAPSHOT_DIR).mkdir(parents=True, exist_ok=True)
             self._write_config()
-        path = out / "checkpoint.npz"
-        write_state(path, self._state_arrays(with_q=True))
+        elif out.resolve() != self.out_dir.resolve():
+            with RunLock(out):
+                write_state(out / CHECKPOINT, state_arrays(self.state()))
+            return out / CHECKPOINT
+        path = out / CHECKPOINT
+        write_state(path, state_arrays(self.state()))
         self._rewrite_log()
         return path
+
+    def close(self) -> None:
+        """Release the run folder's lock (taken by this run); :meth:`finish` does it too. The run
+        may not write afterwards."""
+        lock, self._own_lock = self._own_lock, None
+        if lock is not None:
+            lock.release()
+
+    def __enter__(self) -> "Run":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
 
     def _write_config(self) -> None:
         if self.out_dir is None:
@@ -496,76 +680,48 @@ class Run:
         self._log_names = names
 
     @classmethod
-    def resume(cls, dir: str | Path, guidance: Any = None) -> "Run":
-        """Continue a run from its checkpoint, or else its last snapshot."""
-        from radmesh.config import RunConfig
-        from radmesh.mesh import Normalization
+    def resume(cls, dir: str | Path, guidance: Any = None, *, lock: RunLock | None = None) -> "Run":
+        """Continue a run from its newest intact state: the checkpoint or the last snapshot,
+        whichever is later.
+
+        Damaged files (failed checksum, unreadable) are skipped and renamed ``NAME.damaged`` (never
+        overwritten); ``run.skipped`` lists them with the reason, ``run.resumed_from`` names the
+        file used. ``lock``: the held ``RunLock`` of ``dir``, or None to take one (``RunLocked``
+        when another process is writing the run)."""
+        from radmesh.run.types import load_snapshot
 
         dir = Path(dir)
         if not dir.is_dir():
             raise RunError(f"{dir} is not a run folder")
-        snaps = snapshot_files(dir)
-        ck = dir / "checkpoint.npz"
-        candidates = ([ck] if ck.exists() else []) + snaps[::-1]
-        if not candidates:
-            raise RunError(f"{dir} holds no snapshot or checkpoint to resume from (expected "
-                           f"{dir / 'snapshots'}/rmsh*-epoch*.npz)")
-        state, src = None, None
-        errors = []
-        for p in candidates:  # newest first; skip a damaged file and fall back to the one before
-            try:
-                state, src = read_state(p), p
-                break
-            except RunError as e:
-                errors.append(str(e))
-        if state is None:
-            raise RunError("no readable state in " + str(dir) + ": " + "; ".join(errors))
-        config = RunConfig.from_dict(json.loads(state["deform_by_csd_cfg"]))
-        if guidance is None:
-            from radmesh.guidance import make_guidance
+        own = _hold(dir, lock)
+        try:
+            state, src, skipped = _newest_state(dir)
+            snaps = []
+            for p in snapshot_files(dir):
+                if p in (q for q, _ in skipped):
+                    continue
+                try:
+                    sn = load_snapshot(p)
+                except RunError as e:
+                    skipped.append((p, getattr(e, "reason", str(e))))
+                    continue
+                if sn.epoch <= state.epoch:
+                    snaps.append(sn)
+            state.snapshots = snaps
+            skipped = [(p, why, _set_aside(p)) for p, why in skipped]
+            if guidance is None:
+                from radmesh.guidance import make_guidance
 
-            guidance = make_guidance(config.guidance.kind, **config.guidance_options())
-        self = cls.__new__(cls)
-        self._setup(config, guidance, dir)
-        misc = json.loads(state["radmesh_misc"])
-        self.normalization = Normalization.from_dict(json.loads(state["radmesh_normalization"]))
-        self._attach_guidance()
-        self.source_path = misc.get("source_path")
-        self.original_vertices = np.asarray(state["original_verts"], dtype=np.float64)
-        self.original_faces = np.asarray(state["original_faces"], dtype=np.int64)
-        self.original_selection = np.asarray(state["original_vsel"], dtype=bool)
-        self.local = not bool(self.original_selection.all())
-        self.avglen = float(state["radmesh_avglen"])
-        self.avglen_post_init = float(state["radmesh_avglen_post_init"])
-        self.inflation = float(misc["inflation"])
-        self.selection_volume = misc["selection_volume"]
-        self.nan_grad_total = int(misc["nan_grad_total"])
-        self.seconds = float(misc["seconds"])
-        self.preprocess_seconds = float(misc["preprocess_seconds"])
-        self.face_origin = np.asarray(state["new2old_fi"], dtype=np.int64)
-        self.original_xyz = np.asarray(state["original_geometry_xyz_for_current_triangles"], dtype=np.float64)
-        self.epoch = int(state["radmesh_epoch"])
-        self.remesh_count = int(state["radmesh_remesh_index"])
-        self.history = history_from_json(state["radmesh_history"])[: self.epoch]
-        self._build_base(state["deformed_verts"], state["deformed_faces"], state["deformed_vsel"])
-        if "radmesh_q" in state:
-            with torch.no_grad():
-                self.q.copy_(torch.as_tensor(state["radmesh_q"], dtype=self.q.dtype))
-            self._current = np.asarray(state["radmesh_current"], dtype=np.float64)
-        m = torch.as_tensor(state["radmesh_exp_avg"], dtype=self.q.dtype, device=self.device)
-        v = torch.as_tensor(state["radmesh_exp_avg_sq"], dtype=self.q.dtype, device=self.device)
-        self.adam = self._new_adam(m, v, int(state["radmesh_adam_step"]))
-        self.generator.set_state(blob_tensor(state["radmesh_rng"]))
-        if "radmesh_guidance_rng" in state and hasattr(guidance, "set_rng_state"):
-            guidance.set_rng_state(blob_tensor(state["radmesh_guidance_rng"]))
-        from radmesh.run.types import load_snapshot
-
-        for p in snaps:
-            s = load_snapshot(p)
-            if s.epoch <= self.epoch:
-                self.snapshots.append(s)
+                guidance = make_guidance(state.config.guidance.kind, **state.config.guidance_options())
+            self = cls.from_state(state, guidance, out_dir=dir, lock=own or lock)
+        except BaseException:
+            if own is not None:
+                own.release()
+            raise
+        self._own_lock = own
         self._rewrite_log()
         self.resumed_from = src
+        self.skipped = [(kept, why) for _, why, kept in skipped]
         return self
 
     # ------------------------------------------------------------------ outputs
@@ -577,7 +733,8 @@ class Run:
         save_mesh(path, np.asarray(V), self.faces, vertex_attributes={"selection": self.selection.astype(np.float64)})
 
     def finish(self) -> dict:
-        """Write final.obj/.ply, summary.json, renders/turntable.png and evolution.gif; return the summary."""
+        """Write final.obj/.ply, summary.json, renders/turntable.png and evolution.gif, release the
+        run folder's lock, and return the summary."""
         from radmesh.atomic import atomic_write_text
         from radmesh.mesh import face_quality
 
@@ -594,17 +751,20 @@ class Run:
             "selection_volume": self.selection_volume, "nan_grads": self.nan_grad_total,
             "preset": self.config.preset, "seed": self.config.seed,
             "final_loss": (self.history[-1].loss if self.history else None),
-            "target_length": getattr(self, "last_target_length", None),
+            "target_length": self.last_target_length,
             "avglen": self.avglen,
         }
         if self.out_dir is None:
             return summary
         out = self.out_dir
-        self.export_mesh(out / "final.obj")
-        self.export_mesh(out / "final.ply")
-        self._rewrite_log()
-        self._write_pictures()
-        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+        try:
+            self.export_mesh(out / "final.obj")
+            self.export_mesh(out / "final.ply")
+            self._rewrite_log()
+            self._write_pictures()
+            atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+        finally:
+            self.close()
         return summary
 
     def _write_pictures(self) -> None:

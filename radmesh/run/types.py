@@ -2,7 +2,7 @@
 
 A ``Snapshot`` is one remesh event of a run: the new base mesh right after the remesh (index 0 is
 the initial remesh, before any epoch). It is stored as ``snapshots/rmsh{index}-epoch{epoch}.npz``
-with the official drmsh keys (see research/official-radmesh.md §1.4) plus ``radmesh_*`` keys.
+(``radmesh.run.schema.snapshot_name``) with the keys of ``radmesh.run.state``.
 """
 
 from __future__ import annotations
@@ -59,25 +59,33 @@ class Snapshot:
 
     @property
     def name(self) -> str:
-        return f"rmsh{self.index}-epoch{self.epoch}"
+        from radmesh.run.schema import snapshot_name
+
+        return snapshot_name(self.index, self.epoch).removesuffix(".npz")
 
 
 def load_snapshot(path: str | Path) -> Snapshot:
-    """Read a snapshot ``.npz`` written by a run (or any file with the official drmsh keys)."""
+    """Read a snapshot ``.npz`` written by a run (or any file with the official drmsh keys).
+
+    The index and epoch come from the ``radmesh_*`` keys, else from the file name. Raises
+    ``DamagedFile`` when the file fails its checksum or does not read, ``RunError`` when it lacks
+    the drmsh keys."""
     from radmesh.errors import RunError
+    from radmesh.run.schema import parse_snapshot_name, read_npz
 
     path = Path(path)
+    z = read_npz(path)
+    named = parse_snapshot_name(path.name) or (-1, 0)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            V = np.asarray(z["deformed_verts"], dtype=np.float64)
-            F = np.asarray(z["deformed_faces"], dtype=np.int64)
-            sel = np.asarray(z["deformed_vsel"], dtype=bool) if "deformed_vsel" in z else np.ones(len(V), bool)
-            fo = np.asarray(z["new2old_fi"], dtype=np.int64) if "new2old_fi" in z else np.full(len(F), -1)
-            key = "original_geometry_xyz_for_current_triangles"
-            oxyz = np.asarray(z[key], dtype=np.float64) if key in z else V.copy()
-            index = int(z["radmesh_remesh_index"]) if "radmesh_remesh_index" in z else -1
-            epoch = int(z["radmesh_epoch"]) if "radmesh_epoch" in z else 0
-            layers = {k[len("layer_"):]: np.asarray(z[k]) for k in z.files if k.startswith("layer_")}
-    except (OSError, KeyError, ValueError) as e:
-        raise RunError(f"cannot read snapshot {path}: {e}") from None
+        V = np.asarray(z["deformed_verts"], dtype=np.float64)
+        F = np.asarray(z["deformed_faces"], dtype=np.int64)
+    except KeyError as e:
+        raise RunError(f"cannot read snapshot {path}: it has no {e} array") from None
+    sel = np.asarray(z["deformed_vsel"], dtype=bool) if "deformed_vsel" in z else np.ones(len(V), bool)
+    fo = np.asarray(z["new2old_fi"], dtype=np.int64) if "new2old_fi" in z else np.full(len(F), -1)
+    key = "original_geometry_xyz_for_current_triangles"
+    oxyz = np.asarray(z[key], dtype=np.float64) if key in z else V.copy()
+    index = int(z["radmesh_remesh_index"]) if "radmesh_remesh_index" in z else named[0]
+    epoch = int(z["radmesh_epoch"]) if "radmesh_epoch" in z else named[1]
+    layers = {k[len("layer_"):]: np.asarray(z[k]) for k in z if k.startswith("layer_")}
     return Snapshot(index, epoch, V, F, sel, fo, oxyz, path, layers)
