@@ -193,7 +193,7 @@ def test_csd_stage2_class_label_condition_and_gradient():
     assert not torch.equal(d["s"], d["t"])  # independent draws
     I = 2 * x.detach() - 1
     z0 = Fn.interpolate(I, size=(64, 64), mode="bilinear", align_corners=False)
-    up = Fn.interpolate(z0, size=(32, 32), mode="bilinear", align_corners=False)
+    up = Fn.interpolate(z0, size=(32, 32), mode="bilinear", align_corners=True)  # as IFSuperResolutionPipeline
     zs = add_noise(up, d["noise_s"], d["s"], sched.alphas_cumprod.float())
     xt = add_noise(I, d["noise_t"], d["t"], sched.alphas_cumprod.float())
     assert torch.allclose(call["sample"][:B, 3:], zs, atol=1e-6)

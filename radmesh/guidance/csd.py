@@ -9,7 +9,8 @@ Method (research/official-radmesh.md §6, render.md B.1). For renders R (B,3,H,W
    6 output channels the first 3 are ε (the rest is the learned variance). CFG
    ε̂ = ε_c + s(ε_c − ε_u) (s = 100), g = (1 − ᾱ_t)(ε̂ − ε).
 3. **Stage II.** x₀ = bilinear(I, 256²) with its own t and ε_t; the condition is z₀ (no gradient)
-   upsampled bilinearly to 256² and noised at an independent level s with noise ε_s; the UNet
+   upsampled bilinearly to 256² with ``align_corners=True`` (as diffusers' ``IFSuperResolutionPipeline``
+   prepares the condition image the IF-II UNet was trained on) and noised at an independent level s with noise ε_s; the UNet
    input is cat(x_t, z̃_s) (6 channels), timestep t and ``class_labels = s``. Same CFG and weighting.
 4. Each stage's gradient is injected with the SDS trick, L = ½‖x − sg(x − g)‖²/B, so ∂L/∂x = g/B,
    and L = w_I·L_I + w_II(epoch)·L_II with w_II a ramp schedule (stage II is skipped when its
@@ -41,6 +42,7 @@ from radmesh.guidance import hub
 from radmesh.guidance.base import (Guidance, add_noise, cfg, check_grad_clip, check_images, finalize_grad,
                                    resolve_device, resolve_dtype, sample_noise, sample_timesteps, sds_loss,
                                    step_range)
+from radmesh.guidance.offload import OffloadedModels, check_offload, offload_models, parse_offload
 from radmesh.schedule import Schedule
 
 
@@ -88,16 +90,19 @@ class CSDGuidance(Guidance):
     seed : seed of the guidance's CPU generator.
     device : where inputs are placed (the models may be offloaded by accelerate hooks).
     dtype : the UNets' compute dtype; inputs are cast to it, outputs back to float32.
+    offload : the :class:`~radmesh.guidance.offload.OffloadedModels` of the UNets, or None.
     """
 
     kind = "csd"
 
     def __init__(self, *, stage1_unet: Any, stage1_scheduler: Any, text_embeddings: tuple[torch.Tensor, torch.Tensor],
                  stage2_unet: Any = None, stage2_scheduler: Any = None, config: CSDConfig | None = None,
-                 seed: int = 0, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> None:
+                 seed: int = 0, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32,
+                 offload: OffloadedModels | None = None) -> None:
         super().__init__(seed=seed, device=device)
         self.config = config or CSDConfig()
         self.dtype = dtype
+        self.offload = offload
         self.unet1, self.sched1 = stage1_unet, stage1_scheduler
         self.unet2, self.sched2 = stage2_unet, stage2_scheduler
         self.weight2 = Schedule.parse(self.config.stage2_schedule)
@@ -134,7 +139,7 @@ class CSDGuidance(Guidance):
             with torch.autocast(device_type=self.device.type, enabled=False):
                 out = unet(inp, tt, encoder_hidden_states=emb, return_dict=False, **kw)[0]
         except torch.OutOfMemoryError as e:
-            raise GuidanceUnavailable(hub.oom_message("csd", str(e))) from e
+            raise GuidanceUnavailable(hub.oom_message("csd", str(e), self.offload and self.offload.mode)) from e
         eps = out[:, :3].float()
         eps_c, eps_u = eps.chunk(2)
         return cfg(eps_c, eps_u, self.config.guidance_scale)
@@ -164,7 +169,7 @@ class CSDGuidance(Guidance):
         s = sample_timesteps(self.generator, B, *self.range2)
         noise_t = sample_noise(self.generator, tuple(x0.shape), self.device)
         noise_s = sample_noise(self.generator, tuple(x0.shape), self.device)
-        up = Fn.interpolate(z0.float(), size=tuple(x0.shape[-2:]), mode="bilinear", align_corners=False)
+        up = Fn.interpolate(z0.float(), size=tuple(x0.shape[-2:]), mode="bilinear", align_corners=True)
         z_s = add_noise(up, noise_s, s, self.ab2)
         x_t = add_noise(x0.float(), noise_t, t, self.ab2)
         eps_hat = self._guided_eps(self.unet2, torch.cat([x_t, z_s], dim=1), t, class_labels=s)
@@ -204,6 +209,8 @@ class CSDGuidance(Guidance):
             terms["stage2"] = float(l2.detach())
         else:
             terms["stage2"] = 0.0
+        if self.offload is not None:
+            self.offload.after_calls()
         self.last_terms = terms
         return total
 
@@ -238,42 +245,32 @@ def encode_if_prompts(pipe: Any, texts: list[str], device: torch.device) -> list
 
 def _prompt_embeddings(pipe: Any, key: str, prompt: str, negative: str, cache: hub.EmbeddingCache,
                        device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cached T5 embeddings of the prompt and the negative prompt; the missing ones are encoded
+    with the pipeline's text encoder on its own device (see :func:`radmesh.guidance.hub.encode_with`)."""
     def encode(texts: list[str]) -> list[torch.Tensor]:
-        if pipe is None or getattr(pipe, "text_encoder", None) is None:
+        te = getattr(pipe, "text_encoder", None) if pipe is not None else None
+        if te is None:
             raise GuidanceUnavailable("no T5 text encoder is available to encode the prompt and its "
                                       f"embeddings are not cached in {cache.directory}")
         try:
-            enc_device = next(pipe.text_encoder.parameters()).device
-        except StopIteration:
-            enc_device = device
-        return encode_if_prompts(pipe, texts, enc_device)
+            return hub.encode_with(te, device, lambda dev: encode_if_prompts(pipe, texts, dev))
+        except torch.OutOfMemoryError as e:
+            raise GuidanceUnavailable(hub.oom_message("csd", str(e))) from e
 
     cond, uncond = cache.get_or_compute(key, [prompt, negative], encode)
     return cond, uncond
 
 
-def _offload(pipe: Any, mode: Any, device: torch.device) -> None:
-    if device.type != "cuda":
-        raise ConfigError("guidance option 'cpu_offload' needs a CUDA device (device='cuda'); on a CPU "
-                          "everything already lives in host memory")
-    try:
-        if mode == "sequential":
-            pipe.enable_sequential_cpu_offload(device=device)
-        else:
-            pipe.enable_model_cpu_offload(device=device)
-    except Exception as e:  # noqa: BLE001
-        raise GuidanceUnavailable(f"cpu_offload failed ({type(e).__name__}: {e}); it needs the accelerate "
-                                  f"package: {hub.TEXT_EXTRA_HINT}") from e
-
-
 def _prepare_unet(unet: Any, device: torch.device, dtype: torch.dtype, offloaded: bool, compile_: bool) -> Any:
+    """Frozen, eval-mode UNet in ``dtype``; moved to ``device`` unless it is to be offloaded (then it
+    stays on the host until accelerate's hooks move it)."""
     if hasattr(unet, "requires_grad_"):
         unet.requires_grad_(False)
         unet.eval()
+        if getattr(unet, "dtype", dtype) != dtype:
+            unet.to(dtype)
         if not offloaded:
             unet.to(device)
-            if getattr(unet, "dtype", dtype) != dtype:
-                unet.to(dtype)
     if compile_:
         unet = torch.compile(unet)
     return unet
@@ -306,9 +303,8 @@ def build_csd(*, prompt: str = "", negative_prompt: str = "", guidance_scale: fl
     dt = resolve_dtype(dtype, dev)
     compile1, compile2 = (tuple(torch_compile) if isinstance(torch_compile, (tuple, list))
                           else (bool(torch_compile), bool(torch_compile)))
-    offload = "model" if cpu_offload is True else (cpu_offload or None)
-    if offload not in (None, "model", "sequential"):
-        raise ConfigError(f"guidance option 'cpu_offload' must be False, True, 'model' or 'sequential', got {cpu_offload!r}")
+    offload = parse_offload(cpu_offload)
+    check_offload(offload, dev, bool(compile1 or compile2))
     want2 = not Schedule.parse(config.stage2_schedule).is_zero()
     cache = hub.EmbeddingCache(cache_dir)
 
@@ -325,7 +321,7 @@ def build_csd(*, prompt: str = "", negative_prompt: str = "", guidance_scale: fl
             hub.free_module(s1, "text_encoder")
     else:
         hub.require_text_extra()
-        from diffusers import IFPipeline, IFSuperResolutionPipeline
+        IFPipeline, IFSuperResolutionPipeline = hub.import_pipelines("IFPipeline", "IFSuperResolutionPipeline")
 
         no_safety = dict(safety_checker=None, feature_extractor=None, watermarker=None, requires_safety_checker=False)
         kw = hub.pretrained_kwargs(dt)
@@ -333,26 +329,18 @@ def build_csd(*, prompt: str = "", negative_prompt: str = "", guidance_scale: fl
         extra = dict(text_encoder=None, tokenizer=None) if have else {}
         s1 = hub.load_pretrained(IFPipeline, stage1_model, "csd", **no_safety, **extra, **kw)
         if text_embeddings is None:
-            if not have and not offload:
-                try:
-                    s1.text_encoder.to(dev)
-                except torch.OutOfMemoryError as e:
-                    raise GuidanceUnavailable(hub.oom_message("csd", str(e))) from e
             text_embeddings = _prompt_embeddings(s1, stage1_model, prompt, negative_prompt, cache, dev)
         hub.free_module(s1, "text_encoder")
         s2 = None
         if want2:
             s2 = hub.load_pretrained(IFSuperResolutionPipeline, stage2_model, "csd", text_encoder=None,
                                      tokenizer=None, **no_safety, **kw)
-    if offload:
-        _offload(s1, offload, dev)
-        if want2 and s2 is not None:
-            _offload(s2, offload, dev)
     try:
         unet1 = _prepare_unet(s1.unet, dev, dt, bool(offload), compile1)
         unet2 = _prepare_unet(s2.unet, dev, dt, bool(offload), compile2) if want2 else None
     except torch.OutOfMemoryError as e:
         raise GuidanceUnavailable(hub.oom_message("csd", str(e))) from e
+    hooks = offload_models([u for u in (unet1, unet2) if u is not None], offload, dev) if offload else None
     return CSDGuidance(stage1_unet=unet1, stage1_scheduler=s1.scheduler, text_embeddings=text_embeddings,
                        stage2_unet=unet2, stage2_scheduler=(s2.scheduler if want2 else None), config=config,
-                       seed=seed, device=dev, dtype=dt)
+                       seed=seed, device=dev, dtype=dt, offload=hooks)

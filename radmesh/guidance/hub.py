@@ -102,12 +102,96 @@ def translate_error(exc: BaseException, repo: str, kind: str) -> GuidanceUnavail
     return GuidanceUnavailable(f"loading {repo} failed: {name}: {text}")
 
 
-def oom_message(kind: str, detail: str = "") -> str:
-    extra = ("use the smaller DeepFloyd/IF-I-M-v1.0 and DeepFloyd/IF-II-M-v1.0 (stage1_model / "
-             "stage2_model), or set stage2_schedule='0' to skip stage II") if kind == "csd" else \
-        "use a smaller SD checkpoint"
-    return (f"CUDA ran out of memory in the {kind} guidance. Set cpu_offload=True (guidance.cpu_offload), "
-            f"{extra}, or render fewer views per batch. ({detail.splitlines()[0] if detail else ''})")
+def oom_message(kind: str, detail: str = "", offload: str | None = None) -> str:
+    """What to try after a CUDA out-of-memory error in guidance ``kind``, given the offload mode in use.
+
+    CSD: ``cpu_offload=True`` keeps one IF UNet on the GPU at a time (it helps when stage II runs);
+    ``"sequential"`` streams the weights layer by layer (least memory, slowest). SDS has one UNet,
+    which model offload moves off the GPU between its calls; ``"sequential"`` saves more.
+    """
+    steps = []
+    if offload is None:
+        steps.append("set cpu_offload=True (guidance.cpu_offload; " + (
+            "only one IF UNet is then on the GPU at a time)" if kind == "csd" else
+            "the UNet then leaves the GPU between its calls)"))
+    if offload != "sequential":
+        steps.append("set cpu_offload='sequential' (weights streamed layer by layer: least memory, slowest)")
+    if kind == "csd":
+        steps.append("use the smaller DeepFloyd/IF-I-M-v1.0 and DeepFloyd/IF-II-M-v1.0 (stage1_model / "
+                     "stage2_model), or set stage2_schedule='0' to skip stage II")
+    else:
+        steps.append("use a smaller SD checkpoint")
+    steps.append("render fewer views per batch")
+    state = f" with cpu_offload={offload!r}" if offload else ""
+    return (f"CUDA ran out of memory in the {kind} guidance{state}. Try: " + "; ".join(steps)
+            + f". ({detail.splitlines()[0] if detail else ''})")
+
+
+def import_pipelines(*names: str) -> tuple[Any, ...]:
+    """Import diffusers pipeline classes by name, e.g. ``import_pipelines("IFPipeline")``.
+
+    The IF and Stable Diffusion pipeline modules import transformers' ``CLIPImageProcessor`` (and
+    ``SiglipImageProcessor``) for their safety-checker inputs, which radmesh never builds. Without
+    torchvision those names resolve to the PIL processors (``CLIPImageProcessorPil``) with a
+    warning on every run; they are bound to the PIL classes explicitly here first, which is
+    the same class transformers falls back to, so nothing the user needs to act on is printed.
+    """
+    import sys
+
+    import transformers  # noqa: F401
+    from transformers.utils import is_torchvision_available
+
+    if not is_torchvision_available():
+        for name in ("CLIPImageProcessor", "SiglipImageProcessor"):
+            pil = getattr(sys.modules["transformers"], f"{name}Pil", None)
+            # loading a class can swap the lazy module in sys.modules: bind on the one imports read
+            lazy = sys.modules["transformers"]
+            if pil is not None and name not in vars(lazy):
+                setattr(lazy, name, pil)
+    import diffusers
+
+    return tuple(getattr(diffusers, n) for n in names)
+
+
+def module_device(module: Any) -> torch.device:
+    """The device of a module's first parameter (the CPU for a module without parameters)."""
+    try:
+        return next(module.parameters()).device
+    except (StopIteration, AttributeError):
+        return torch.device("cpu")
+
+
+def encode_with(text_encoder: Any, run_device: torch.device,
+                encode: Callable[[torch.device], list[torch.Tensor]]) -> list[torch.Tensor]:
+    """Run a one-off prompt encode with ``text_encoder`` where it is fast; ``encode(device)`` gets
+    the device the encoder is on and returns the embeddings.
+
+    On a CUDA run the encoder is moved to the GPU for the encode: nothing else is resident yet (the
+    UNets are moved or offloaded afterwards), and the caller frees the encoder right after. If the
+    GPU has no room it stays on the host. On the host a float16 encoder is cast to float32 (float16
+    matrix products on a CPU are very slow) and every CPU thread is used for the encode.
+
+    Returns
+    -------
+    list of the tensors ``encode`` returned.
+    """
+    if run_device.type == "cuda" and module_device(text_encoder) != run_device:
+        try:
+            text_encoder.to(run_device)
+        except torch.OutOfMemoryError:
+            text_encoder.to("cpu")
+            torch.cuda.empty_cache()
+    dev = module_device(text_encoder)
+    if dev.type != "cpu":
+        return encode(dev)
+    if getattr(text_encoder, "dtype", None) == torch.float16:
+        text_encoder.to(torch.float32)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(max(threads, os.cpu_count() or threads))
+    try:
+        return encode(dev)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def pretrained_kwargs(dtype: torch.dtype) -> dict[str, Any]:

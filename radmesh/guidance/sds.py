@@ -27,6 +27,7 @@ from radmesh.guidance import hub
 from radmesh.guidance.base import (Guidance, add_noise, cfg, check_grad_clip, check_images, finalize_grad,
                                    resolve_device, resolve_dtype, sample_noise, sample_timesteps, sds_loss,
                                    step_range)
+from radmesh.guidance.offload import OffloadedModels, check_offload, offload_models, parse_offload
 
 
 @dataclass(frozen=True)
@@ -56,17 +57,20 @@ class SDSConfig:
 class SDSGuidance(Guidance):
     """SDS on an already-built UNet, VAE and scheduler. Build it through ``make_guidance("sds", ...)``.
 
-    ``text_embeddings`` is ``(cond (1,77,D), uncond (1,77,D))``.
+    ``text_embeddings`` is ``(cond (1,77,D), uncond (1,77,D))``. ``offload`` holds the UNet's
+    accelerate hooks when it is offloaded (the VAE always stays on ``device``: the gradient flows
+    back through its encoder after the UNet call).
     """
 
     kind = "sds"
 
     def __init__(self, *, unet: Any, vae: Any, scheduler: Any, text_embeddings: tuple[torch.Tensor, torch.Tensor],
                  config: SDSConfig | None = None, seed: int = 0, device: torch.device | str = "cpu",
-                 dtype: torch.dtype = torch.float32) -> None:
+                 dtype: torch.dtype = torch.float32, offload: OffloadedModels | None = None) -> None:
         super().__init__(seed=seed, device=device)
         self.config = config or SDSConfig()
         self.dtype = dtype
+        self.offload = offload
         self.unet, self.vae, self.scheduler = unet, vae, scheduler
         cond, uncond = text_embeddings
         if cond.dim() == 2:
@@ -94,8 +98,12 @@ class SDSGuidance(Guidance):
             with torch.autocast(device_type=self.device.type, enabled=False):
                 post = self.vae.encode((2.0 * x - 1.0).to(self.dtype)).latent_dist
         except torch.OutOfMemoryError as e:
-            raise GuidanceUnavailable(hub.oom_message("sds", str(e))) from e
+            raise GuidanceUnavailable(hub.oom_message("sds", str(e), self._offload_mode)) from e
         return post.mean.float() * self.scaling
+
+    @property
+    def _offload_mode(self) -> str | None:
+        return self.offload.mode if self.offload is not None else None
 
     @torch.no_grad()
     def gradient(self, latents: torch.Tensor) -> torch.Tensor:
@@ -111,7 +119,9 @@ class SDSGuidance(Guidance):
             with torch.autocast(device_type=self.device.type, enabled=False):
                 out = self.unet(inp, tt, encoder_hidden_states=emb, return_dict=False)[0].float()
         except torch.OutOfMemoryError as e:
-            raise GuidanceUnavailable(hub.oom_message("sds", str(e))) from e
+            raise GuidanceUnavailable(hub.oom_message("sds", str(e), self._offload_mode)) from e
+        if self.offload is not None:
+            self.offload.after_calls()
         if self.prediction_type == "v_prediction":
             ab = self.ab[tt].view(-1, 1, 1, 1)
             out = ab.sqrt() * out + (1.0 - ab).sqrt() * torch.cat([z_t, z_t])
@@ -150,7 +160,7 @@ def build_sds(*, prompt: str = "", negative_prompt: str = "", guidance_scale: fl
     by loading ``sd_model`` with ``StableDiffusionPipeline.from_pretrained`` (fp16 files, no safety
     checker). Prompt embeddings are computed once, cached on disk, and the text encoder freed.
     ``stage1_weight`` scales the SDS loss."""
-    from radmesh.guidance.csd import _fingerprint, _offload, _prepare_unet
+    from radmesh.guidance.csd import _fingerprint, _prepare_unet
 
     negative_prompt = negative_prompt or ""
     if not isinstance(prompt, str) or not isinstance(negative_prompt, str):
@@ -160,11 +170,12 @@ def build_sds(*, prompt: str = "", negative_prompt: str = "", guidance_scale: fl
                        weight=float(stage1_weight))
     dev = resolve_device(device)
     dt = resolve_dtype(dtype, dev)
-    offload = "model" if cpu_offload is True else (cpu_offload or None)
+    offload = parse_offload(cpu_offload)
+    check_offload(offload, dev, bool(torch_compile))
     cache = hub.EmbeddingCache(cache_dir)
     if pipeline is None:
         hub.require_text_extra()
-        from diffusers import StableDiffusionPipeline
+        (StableDiffusionPipeline,) = hub.import_pipelines("StableDiffusionPipeline")
 
         kw = hub.pretrained_kwargs(dt)
         have = text_embeddings is not None or cache.has_all(sd_model, [prompt, negative_prompt])
@@ -181,24 +192,23 @@ def build_sds(*, prompt: str = "", negative_prompt: str = "", guidance_scale: fl
             if te is None:
                 raise GuidanceUnavailable("no text encoder is available and the prompt embeddings are not "
                                           f"cached in {cache.directory}")
-            if not offload:
-                te.to(dev)
-            return encode_sd_prompts(pipeline, texts, dev)
+            try:
+                return hub.encode_with(te, dev, lambda enc_dev: encode_sd_prompts(pipeline, texts, enc_dev))
+            except torch.OutOfMemoryError as e:
+                raise GuidanceUnavailable(hub.oom_message("sds", str(e))) from e
 
         text_embeddings = tuple(cache.get_or_compute(key, [prompt, negative_prompt], encode))
     hub.free_module(pipeline, "text_encoder")
-    if offload:
-        _offload(pipeline, offload, dev)
     try:
         unet = _prepare_unet(pipeline.unet, dev, dt, bool(offload), bool(torch_compile))
         vae = pipeline.vae
         vae.requires_grad_(False)
         vae.eval()
-        if not offload:
-            vae.to(dev)
-            if vae.dtype != dt:
-                vae.to(dt)
+        vae.to(dev)
+        if vae.dtype != dt:
+            vae.to(dt)
     except torch.OutOfMemoryError as e:
         raise GuidanceUnavailable(hub.oom_message("sds", str(e))) from e
+    hooks = offload_models([unet], offload, dev) if offload else None
     return SDSGuidance(unet=unet, vae=vae, scheduler=pipeline.scheduler, text_embeddings=text_embeddings,
-                       config=config, seed=seed, device=dev, dtype=dt)
+                       config=config, seed=seed, device=dev, dtype=dt, offload=hooks)

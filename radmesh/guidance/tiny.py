@@ -105,8 +105,11 @@ def make_tiny_if(*, text_dim: int = 32, width: int = 8, seed: int = 0, stage2: b
     Stage I holds the tiny T5 and the offline tokenizer (its genuine ``encode_prompt`` runs);
     stage II has no text encoder, as in the real loading path.
     """
-    from diffusers import DDPMScheduler, IFPipeline, IFSuperResolutionPipeline
+    from diffusers import DDPMScheduler
 
+    from radmesh.guidance.hub import import_pipelines
+
+    IFPipeline, IFSuperResolutionPipeline = import_pipelines("IFPipeline", "IFSuperResolutionPipeline")
     tok = make_tiny_tokenizer()
     t5 = make_tiny_t5(d_model=text_dim, vocab_size=len(tok), seed=seed)
     none = dict(safety_checker=None, feature_extractor=None, watermarker=None, requires_safety_checker=False)
@@ -125,8 +128,12 @@ def make_tiny_if(*, text_dim: int = 32, width: int = 8, seed: int = 0, stage2: b
 def make_tiny_sd(*, seed: int = 0, width: int = 8, prediction_type: str = "epsilon"):
     """Build a tiny ``StableDiffusionPipeline`` (CLIP text encoder, 4-channel UNet, KL VAE with 8×
     downsampling), random weights, offline tokenizer. ``prediction_type`` may be "v_prediction"."""
-    from diffusers import AutoencoderKL, DDPMScheduler, StableDiffusionPipeline, UNet2DConditionModel
+    from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
     from transformers import CLIPTextConfig, CLIPTextModel
+
+    from radmesh.guidance.hub import import_pipelines
+
+    (StableDiffusionPipeline,) = import_pipelines("StableDiffusionPipeline")
 
     torch.manual_seed(seed)
     tok = make_tiny_tokenizer()
