@@ -44,10 +44,10 @@ from radmesh.errors import ConfigError
 from radmesh.schedule import Schedule
 
 __all__ = ["RunConfig", "OptimConfig", "DeformConfig", "ScaleClampConfig", "RenderConfig",
-           "RemeshConfig", "InflateConfig", "GuidanceConfig", "PRESETS"]
+           "RemeshConfig", "InflateConfig", "GuidanceConfig", "PRESETS", "ABLATIONS"]
 
-PRESETS = ("local", "global")
-_PRESET_CHOICES = ("local", "global", "custom")
+PRESETS = ("local", "global", "fit")
+_PRESET_CHOICES = ("local", "global", "fit", "custom")
 
 
 # --------------------------------------------------------------------------------------------
@@ -358,13 +358,29 @@ class ScaleClampConfig(_Section):
 
 @dataclass(frozen=True)
 class DeformConfig(_Section):
-    """Deformation engine settings: ``lam`` is the Procrustes normal-term weight λ (8 in the paper);
-    ``rotation`` is ``"official"`` (negative weights, U·diag(−1,−1,1)·Vᵀ, the paper's dynamics) or
-    ``"textbook"`` (positive weights with a det fix); ``scale_clamp`` see :class:`ScaleClampConfig`."""
+    """Deformation engine settings.
+
+    Parameters
+    ----------
+    lam : the Procrustes normal-term weight λ (8 in the paper).
+    rotation : ``"official"`` (the default) or ``"textbook"``. ``"official"`` follows the official
+        code's sign convention, not the paper's Eq. 2: the covariance uses the negative
+        solver-Laplacian weights −(cot α + cot β) and R = U·diag(−1,−1,1)·Vᵀ, with no reflection
+        fix. It rotates about 2× further than the target normal for small tilts and saturates near
+        40°; the published results were made with it, so it is the default for reproducing them.
+        ``"textbook"`` is Eq. 2 as written (positive weights, R = V·diag(1,1,det)·Uᵀ, a proper
+        rotation), which turns a neighbourhood only about 0.4× of the tilt.
+    scale : use the scale part of q (the paper's method). False is the "no scale parameter"
+        ablation: the local step is a pure rotation (M_i = R_i, as in Geometry in Style), the scale
+        columns q[:, 3:6] have no effect and get a zero gradient. q keeps its (V,6) layout
+        ``[q_dir | q_scale]`` in checkpoints and layers, with q_scale staying at 1.
+    scale_clamp : see :class:`ScaleClampConfig` (unused when ``scale`` is False).
+    """
 
     _PATH: ClassVar[str] = "deform"
     lam: float = 8.0
     rotation: str = "official"
+    scale: bool = True
     scale_clamp: ScaleClampConfig = field(default_factory=ScaleClampConfig)
 
     def _check(self) -> None:
@@ -414,10 +430,26 @@ class RemeshConfig(_Section):
     target_schedule : ramp string of the target-length *multiplier* by remesh index (1-based).
     init_multiplier : multiplier for the initial remesh; None → ``target_schedule`` evaluated at 0
         (extrapolated one step back: 1.7444 local, 1.4235 global).
-    use_avglen : which mean edge length the multiplier scales: ``"original"`` (loaded, normalized
-        mesh), ``"post_init_remesh"`` or ``"latest"``.
+    use_avglen : which mean edge length the multiplier scales: ``"original"`` (the loaded,
+        normalized mesh, before inflation), ``"inflated"`` (after inflation, i.e. after all
+        preprocessing, as the paper's text says), ``"post_init_remesh"`` or ``"latest"``. The
+        default is ``"original"`` because the official code measures it before inflation, and that
+        is what reproduces the published results (face counts and edge lengths); a global run has
+        no inflation, so there the two agree.
     smooth : tangential smoothing step in the remesher.
     interpolate_optimizer_state : carry Adam's moments through a remesh (False = ablation).
+    schedule : ``"periodic"`` (the paper: the initial remesh, then one every ``every`` epochs and a
+        forced one at the last epoch, coarse to fine) or ``"once"`` (the "no coarse-to-fine"
+        ablation: only the initial remesh, at the final target length, i.e. the multiplier of the
+        last remesh a periodic run of the same length would do (:meth:`final_index`), and none
+        after; the forced last-epoch remesh is off too).
+    sizing : ``"uniform"`` (one target length per remesh, the paper) or ``"curvature"`` (the
+        "adaptive remeshing" ablation: per-vertex targets from the largest absolute principal
+        curvature κ, L_i = √(6ε/κ_i − 3ε²) as in Dunyach et al. 2013, with ε chosen so that a
+        vertex of the selection's area-weighted mean curvature gets the uniform target L, which
+        keeps the face count near the uniform remesh's; see ``radmesh.remesh.sizing``).
+    sizing_min_ratio / sizing_max_ratio : with ``sizing = "curvature"``, the per-vertex targets are
+        clipped to [min_ratio·L, max_ratio·L] (defaults 0.5 and 2; 0 < min <= 1 <= max).
     """
 
     _PATH: ClassVar[str] = "remesh"
@@ -430,6 +462,10 @@ class RemeshConfig(_Section):
     use_avglen: str = "original"
     smooth: bool = True
     interpolate_optimizer_state: bool = True
+    schedule: str = "periodic"
+    sizing: str = "uniform"
+    sizing_min_ratio: float = 0.5
+    sizing_max_ratio: float = 2.0
 
     _SCHEDULES: ClassVar[tuple[str, ...]] = ("target_schedule",)
 
@@ -443,7 +479,23 @@ class RemeshConfig(_Section):
             raise ConfigError(
                 f"remesh.target_schedule {self.target_schedule!r} extrapolates to {sched(0):.4g} at "
                 f"remesh index 0 (the initial remesh); set remesh.init_multiplier to a positive value")
-        self._enum("use_avglen", ("original", "post_init_remesh", "latest"))
+        self._enum("use_avglen", ("original", "inflated", "post_init_remesh", "latest"))
+        self._enum("schedule", ("periodic", "once"))
+        self._enum("sizing", ("uniform", "curvature"))
+        self._in("sizing_min_ratio", 0.0, 1.0, lo_open=True)
+        self._ge("sizing_max_ratio", 1.0)
+
+    def final_index(self, epochs: int) -> int:
+        """The index of the last remesh of a periodic run of ``epochs`` epochs (one every ``every``
+        epochs plus the forced one at the last epoch); ``schedule = "once"`` remeshes at its
+        multiplier.
+
+        Example
+        -------
+        >>> RemeshConfig().final_index(2600), RemeshConfig().final_index(250)
+        (26, 3)
+        """
+        return epochs // self.every + (1 if epochs % self.every else 0)
 
     def multiplier(self, remesh_index: int) -> float:
         """Target-length multiplier for a remesh index: ``init_multiplier`` (or schedule(0)) for the
@@ -561,9 +613,33 @@ _PRESET_VALUES: dict[str, dict[str, Any]] = {
         "inflate": {"enabled": False},
         "guidance": {"stage2_schedule": "0.0>0.2:1000; 0.2>0.3:700"},
     },
+    # Reconstruction (fit a template to a scan with target guidance): not from the paper; tuned on
+    # bench/target_fit.py (sphere → Spot / a thin horn, 256² renders, 8 views per epoch).
+    "fit": {
+        "preset": "fit",
+        "epochs": 500,
+        "optim": {"lr": 0.01, "accum_steps": 1},
+        "render": {"views": 8, "resolution": 256, "elevation": [-80.0, 80.0], "distance": [3.0, 3.0],
+                   "fov": [40.0, 40.0], "adapt_distance": False},
+        "remesh": {"every": 50, "init_iterations": 0, "init_multiplier": 1.0,
+                   "target_schedule": "1.0>0.45:5"},
+        "inflate": {"enabled": False},
+        "guidance": {"kind": "target"},
+    },
 }
 
 _DEVICE_RE = re.compile(r"^(auto|cpu|cuda|cuda:\d+)$")
+
+#: The paper's ablations (main paper §5 and supplement): name → the dotted fields it sets.
+#: ``no_floor`` drops the scale clamp's floor (``min`` = 0) and keeps its cap.
+ABLATIONS: dict[str, dict[str, Any]] = {
+    "no_scale": {"deform.scale": False},
+    "no_interp": {"remesh.interpolate_optimizer_state": False},
+    "remesh_once": {"remesh.schedule": "once"},
+    "adaptive": {"remesh.sizing": "curvature"},
+    "no_inflation": {"inflate.enabled": False},
+    "no_floor": {"deform.scale_clamp.min": 0.0},
+}
 
 
 def _deep_merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
@@ -600,6 +676,9 @@ class RunConfig(_Section):
     seed : seed of the run's generators (>= 0).
     device : ``"auto"`` (cuda when available), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
     optim, deform, render, remesh, inflate, guidance : the sections.
+    ablation : None, or the name of the paper's ablation this config is (see :data:`ABLATIONS`;
+        set it with :meth:`with_ablation`, CLI ``--ablation NAME``). A config that names an
+        ablation must hold that ablation's values.
 
     Example
     -------
@@ -618,6 +697,7 @@ class RunConfig(_Section):
     remesh: RemeshConfig = field(default_factory=RemeshConfig)
     inflate: InflateConfig = field(default_factory=InflateConfig)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    ablation: str | None = None
 
     def _check(self) -> None:
         self._enum("preset", _PRESET_CHOICES)
@@ -625,6 +705,37 @@ class RunConfig(_Section):
         self._in("seed", 0, 2**63 - 1)
         if not _DEVICE_RE.match(self.device):
             raise ConfigError(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
+        if self.ablation is not None:
+            self._enum("ablation", tuple(ABLATIONS))
+            for key, want in ABLATIONS[self.ablation].items():
+                node: Any = self
+                for part in key.split("."):
+                    node = getattr(node, part)
+                if node != want:
+                    raise ConfigError(
+                        f"ablation {self.ablation!r} means {key} = {json.dumps(want)}, but the config has "
+                        f"{json.dumps(node)}; apply it with cfg.with_ablation({self.ablation!r}) "
+                        f"(CLI: --ablation {self.ablation})")
+
+    def with_ablation(self, name: str | None) -> "RunConfig":
+        """A new config with the paper's ablation ``name`` applied (its values from
+        :data:`ABLATIONS`, set over everything else) and recorded in ``ablation``; None returns the
+        config unchanged.
+
+        Example
+        -------
+        >>> c = RunConfig.preset("local").with_ablation("remesh_once")
+        >>> c.ablation, c.remesh.schedule
+        ('remesh_once', 'once')
+        """
+        if name is None:
+            return self
+        if name not in ABLATIONS:
+            close = difflib.get_close_matches(str(name), list(ABLATIONS), n=1, cutoff=0.4)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"ablation must be one of {', '.join(map(repr, ABLATIONS))}; "
+                              f"got {name!r}{hint}")
+        return self.with_overrides({**ABLATIONS[name], "ablation": name})
 
     # -- construction -------------------------------------------------------------------------
     @classmethod

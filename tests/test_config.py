@@ -180,7 +180,7 @@ def test_unknown_fields_are_named(override, fragment):
     ("remesh.every=0", "remesh.every must be >= 1"),
     ("remesh.target_schedule=abc", "remesh.target_schedule: bad schedule phase 'abc'"),
     ("remesh.target_schedule=0.2>2:2", "extrapolates to -1.6 at remesh index 0"),
-    ("remesh.use_avglen=newest", "remesh.use_avglen must be one of 'original', 'post_init_remesh', 'latest'"),
+    ("remesh.use_avglen=newest", "remesh.use_avglen must be one of 'original', 'inflated', 'post_init_remesh', 'latest'"),
     ("remesh.init_multiplier=0", "remesh.init_multiplier must be > 0.0"),
     ("inflate.erode_lambda=1.5", "inflate.erode_lambda must lie in (0.0, 1.0], got 1.5"),
     ("inflate.amount=-0.1", "inflate.amount must be >= 0.0"),
@@ -362,7 +362,7 @@ def test_preset_argument_for_files_without_a_preset_key(tmp_path):
 
 def test_field_names_and_changed_fields():
     names = RunConfig.field_names()
-    assert len(names) == len(set(names)) == 4 + 6 + 2 + 5 + 10 + 9 + 9 + 17
+    assert len(names) == len(set(names)) == 5 + 6 + 3 + 5 + 10 + 13 + 9 + 17
     assert "deform.scale_clamp.k" in names and "guidance.silhouette_weight" in names
     for n in names:  # every listed name is overridable with its own current value
         c = RunConfig.preset("local")

@@ -169,7 +169,9 @@ class TransformRHS(torch.autograd.Function):
                                 s.detach().contiguous().numpy(), face_act.numpy(),
                                 corner_face.numpy(), corner_g.numpy(), corner_row.numpy(),
                                 R.shape[0], gR, gs)
-        return torch.from_numpy(gR), torch.from_numpy(gs), None, None, None, None, None
+        # fixed scales (deform.scale = false: ones without a gradient) get None, not zeros
+        gs_out = torch.from_numpy(gs) if ctx.needs_input_grad[1] else None
+        return torch.from_numpy(gR), gs_out, None, None, None, None, None
 
 
 def transform_rhs(R: torch.Tensor, s: torch.Tensor, face_act: torch.Tensor,

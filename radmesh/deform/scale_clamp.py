@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import torch
@@ -30,6 +30,11 @@ class ScaleClamp:
     ``"none"``
         Identity.
 
+    With ``enabled=False`` (the ``deform.scale = false`` ablation) the scale parameters are unused:
+    the clamp returns ones that do not depend on its input, so M_i = R_i (a pure rotation, as in
+    Geometry in Style) and q[:, 3:6] gets a zero gradient. ``mode`` and its numbers are kept but
+    play no part.
+
     Parameters
     ----------
     mode : "softcap" | "leaky" | "none"
@@ -41,6 +46,8 @@ class ScaleClamp:
         Softcap sharpness (slope of the sigmoid at the joint is 1 by construction).
     slope : float
         Leaky slope outside [min, max].
+    enabled : bool
+        False: every scale is 1 and carries no gradient (see above).
 
     Example
     -------
@@ -54,6 +61,7 @@ class ScaleClamp:
     max: float = 10.0
     k: float = 12.0
     slope: float = 0.001
+    enabled: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
@@ -62,6 +70,8 @@ class ScaleClamp:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(f"scale_clamp.{name} must be a finite number, got {v!r}")
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(f"scale_clamp.enabled must be true or false, got {self.enabled!r}")
         if self.mode == "none":
             return
         if self.min < 0:
@@ -86,18 +96,30 @@ class ScaleClamp:
         raise ConfigError(f"unknown scale_clamp preset {name!r}; use 'local' or 'global'")
 
     @classmethod
-    def from_config(cls, cfg: Any) -> "ScaleClamp":
-        """Build from a dict or any object with ``mode, min, max, k, slope`` attributes (such as
-        ``radmesh.config.ScaleClampConfig``); missing fields take the defaults."""
+    def from_config(cls, cfg: Any, *, enabled: bool | None = None) -> "ScaleClamp":
+        """Build from a dict or any object with ``mode, min, max, k, slope`` (and optionally
+        ``enabled``) attributes (such as ``radmesh.config.ScaleClampConfig``); missing fields take
+        the defaults. ``enabled`` (e.g. ``radmesh.config.DeformConfig.scale``) overrides the
+        source's own value when given.
+
+        Example
+        -------
+        >>> ScaleClamp.from_config({"mode": "leaky", "min": 0.98}, enabled=False).enabled
+        False
+        """
         if isinstance(cfg, ScaleClamp):
-            return cfg
-        if isinstance(cfg, dict):
-            unknown = set(cfg) - {"mode", "min", "max", "k", "slope"}
+            out = cfg
+        elif isinstance(cfg, dict):
+            unknown = set(cfg) - {"mode", "min", "max", "k", "slope", "enabled"}
             if unknown:
                 raise ConfigError(f"unknown scale_clamp field(s): {sorted(unknown)}")
-            return cls(**cfg)
-        d = asdict(cls())
-        return cls(**{k: getattr(cfg, k, v) for k, v in d.items()})
+            out = cls(**cfg)
+        else:
+            d = asdict(cls())
+            out = cls(**{k: getattr(cfg, k, v) for k, v in d.items()})
+        if enabled is not None and bool(enabled) != out.enabled:
+            out = replace(out, enabled=bool(enabled))
+        return out
 
     def softcap_constants(self) -> tuple[float, float]:
         """(x₀, o): the softcap's joint and sigmoid offset (k=12, max=10: 9.0825, 7.1721)."""
@@ -108,7 +130,9 @@ class ScaleClamp:
         return x0, x0 - u
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """Apply the clamp elementwise (differentiable)."""
+        """Apply the clamp elementwise (differentiable); ones without a gradient when disabled."""
+        if not self.enabled:
+            return torch.ones_like(x).detach()
         if self.mode == "none":
             return x
         if self.mode == "softcap":
