@@ -145,7 +145,7 @@ def write_manifest(out: str | Path, manifest: dict) -> None:
     from radmesh.atomic import atomic_write_text
 
     manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    atomic_write_text(Path(out) / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True))
+    atomic_write_text(Path(out) / MANIFEST, json.dumps(manifest, indent=1))
 
 
 def _log(out: Path, job_id: str, text: str) -> None:
@@ -220,10 +220,10 @@ def _probe(specs: list[tuple[str, str, str]]) -> list[str]:
         cfg = RunConfig.from_json(cfg_json)
         g = cfg.guidance
         key = (g.stage1_model, g.stage2_model, g.sd_model)
-        if key not in cache:
+        if kind in ("csd", "sds") and key not in cache:
             cache[key] = available_guidance(stage1_model=g.stage1_model, stage2_model=g.stage2_model,
                                             sd_model=g.sd_model)
-        why = cache[key].get(kind, "ok")
+        why = cache[key].get(kind, "ok") if kind in ("csd", "sds") else "ok"
         if why != "ok":
             out.append(f"{label}: guidance {kind!r} cannot run on the workers: {why}")
         if cfg.device.startswith("cuda") and not torch.cuda.is_available():
@@ -240,7 +240,10 @@ def _check_on_workers(ray: Any, jobs: list[Job], checked: Any, opts: BatchOption
         if j.id in checked.doomed:
             continue
         cfg = _build_config(j.run_args(), False)
-        specs.append((j.label, checked.kinds[j.id], cfg.to_json()))
+        if checked.kinds[j.id] in ("csd", "sds") or cfg.device.startswith("cuda"):
+            specs.append((j.label, checked.kinds[j.id], cfg.to_json()))
+    if not specs:  # target guidance on the workers' default device: nothing a worker could refuse
+        return
     probe = ray.remote(_probe).options(num_cpus=opts.cpus_per_run, num_gpus=gpus, max_retries=1)
     try:
         errors = ray.get(probe.remote(specs), timeout=600)
@@ -372,6 +375,7 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
     done_n = failed_n = 0
     copy_s = 0.0
     pids: dict[str, set] = {}
+    dirty = False
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=opts.poll)
@@ -409,14 +413,18 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
                 bar.update(1)
             running = [j for j in pending.values() if states.get(j.id, {}).get("state") == "running"]
             for j in running:
-                runs[j.id]["status"] = "running"
+                if runs[j.id]["status"] != "running":
+                    runs[j.id]["status"] = "running"
+                    dirty = True
             rate = sum(float(states[j.id].get("rate", 0.0)) for j in running)
             remaining = sum(totals.get(j.id, 0) - int(states.get(j.id, {}).get("epoch", 0)) for j in pending.values())
             counts = {"done": done_n, "failed": failed_n, "running": len(running),
                       "queued": len(pending) - len(running)}
             bar.set_postfix_str(progress_text(counts, rate, max(remaining, 0)), refresh=False)
             bar.refresh()
-            write_manifest(out, manifest)
+            if dirty or ready:
+                write_manifest(out, manifest)
+                dirty = False
             if monitor is not None:
                 monitor(states)
     finally:

@@ -248,10 +248,10 @@ def _expand_grid(grid: Any, defaults: dict[str, Any], errors: list[str]) -> list
             s is None or (isinstance(s, int) and not isinstance(s, bool)) for s in seeds):
         errors.append("[grid]: 'seeds' must be a non-empty list of integers")
         seeds = [None]
-    variants = grid.get("variants", {None: ()})
+    variants = grid.get("variants", {None: []})
     if not isinstance(variants, dict) or not variants:
         errors.append("[grid]: 'variants' must be a table of name = [\"FIELD=VALUE\", ...]")
-        variants = {None: ()}
+        variants = {None: []}
     vsets = {}
     for name, ov in variants.items():
         t = _typed({"set": ov}, f"[grid.variants] {name}", ("set",), errors)
@@ -295,9 +295,10 @@ def load_jobs(path: str | Path) -> list[Job]:
     out, seen = [], {}
     for j in jobs:
         j = replace(j, id=job_id(j))
-        if j.id in seen:
-            errors.append(f"{j.label} is the same run as {seen[j.id]} (same settings and files)")
-        seen[j.id] = j.label
+        digest = j.id.rsplit("-", 1)[-1]
+        if digest in seen:
+            errors.append(f"{j.label} is the same run as {seen[digest]} (same settings and files)")
+        seen[digest] = j.label
         out.append(j)
     if errors:
         raise JobsError(f"{p}: " + "; ".join(errors))

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 from radmesh.batch.worker import evaluate_metrics, run_finished
-from radmesh.evaluate.batch import _cell, table_rows
 
 #: Columns of ``results.csv`` (raw numbers; empty when a metric is missing).
 COLUMNS = ("run", "variant", "mesh", "prompt", "seed", "CLIP", "VQA", "FQ", "#F", "drift", "time", "status")
@@ -37,6 +36,8 @@ def result_rows(out: str | Path, manifest: dict, *, vqa: bool = False, device: s
     variant (``mean`` alone when no run has a variant). A finished run without numbers is
     evaluated now and its numbers stored in ``manifest``. Failed and unfinished runs have None
     metrics and are left out of the means."""
+    from radmesh.evaluate.batch import table_rows
+
     out = Path(out)
     rows = []
     for jid, rec in manifest["runs"].items():
@@ -83,6 +84,8 @@ def _write(path: Path, text: str) -> None:
 def write_results(out: str | Path, manifest: dict, *, vqa: bool = False, device: str = "cpu") -> dict[str, str]:
     """Write ``results.csv``, ``results.md`` and ``gallery.html`` into the sweep folder ``out``;
     return their paths (keys ``csv``, ``md``, ``gallery``)."""
+    from radmesh.evaluate.batch import _cell
+
     out = Path(out)
     rows = result_rows(out, manifest, vqa=vqa, device=device)
     buf = io.StringIO()
@@ -119,6 +122,8 @@ def write_results(out: str | Path, manifest: dict, *, vqa: bool = False, device:
 
 def gallery_html(out: Path, rows: list[dict]) -> str:
     """An HTML page of the runs' ``renders/turntable.png`` with their id, prompt and numbers."""
+    from radmesh.evaluate.batch import _cell
+
     cards = []
     for r in rows:
         if r["run"].startswith("mean"):

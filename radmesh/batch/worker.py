@@ -58,13 +58,16 @@ class GuidanceCache:
 
     @staticmethod
     def key(config: Any) -> str:
-        opts = dict(config.guidance_options())
-        opts.pop("seed", None)
+        """The settings that make a guidance: the options its kind uses, but the seed."""
+        from radmesh.guidance import _USES
+
+        kind = config.guidance.kind
+        opts = {k: v for k, v in config.guidance_options().items() if k in _USES.get(kind, ()) and k != "seed"}
         target = opts.get("target")
         if isinstance(target, str) and os.path.exists(target):
             st = os.stat(target)
             opts["target"] = [target, st.st_mtime_ns, st.st_size]
-        return json.dumps([config.guidance.kind, opts], sort_keys=True, default=repr)
+        return json.dumps([kind, opts], sort_keys=True, default=repr)
 
     def get(self, config: Any) -> Any:
         """The guidance for run config ``config`` (built with ``make_guidance`` on a miss)."""
@@ -105,7 +108,8 @@ def set_threads(n: int) -> None:
 
 
 def pack_folder(folder: str | Path) -> bytes:
-    """A run folder as an uncompressed tar archive (its ``.lock`` left out)."""
+    """A run folder as an uncompressed tar archive (its ``.lock``, which only means something on
+    this machine, left out)."""
     folder = Path(folder)
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w") as tar:
@@ -195,6 +199,7 @@ def execute(spec: dict) -> dict:
     :func:`pack_folder`).
     """
     from radmesh.batch.jobs import Job
+    from radmesh.run.lock import RunLock
 
     t0 = time.perf_counter()
     job = Job.from_dict(spec["job"])
@@ -212,18 +217,20 @@ def execute(spec: dict) -> dict:
             scratch = Path(spec["scratch"])
             run_dir = scratch / job.id
             local = _local_inputs(spec, scratch)
-        summary = run_finished(run_dir)
-        if summary is None:
-            summary = _drive(job, run_dir, local, rep, res)
-        res.update(epoch=int(summary["epochs"]), total=int(summary["total_epochs"]))
-        res["timings"]["run"] = time.perf_counter() - t0
-        t = time.perf_counter()
-        res["metrics"] = evaluate_metrics(run_dir, vqa=bool(spec.get("vqa")), device=spec.get("eval_device", "cpu"))
-        res["timings"]["eval"] = time.perf_counter() - t
-        if not spec.get("shared_fs", True):
+        with RunLock(run_dir, command=f"radmesh batch: job {job.id}") as lock:
+            summary = run_finished(run_dir)
+            if summary is None:
+                summary = _drive(job, run_dir, local, rep, res, lock)
+            res.update(epoch=int(summary["epochs"]), total=int(summary["total_epochs"]))
+            res["timings"]["run"] = time.perf_counter() - t0
             t = time.perf_counter()
-            res["archive"] = pack_folder(run_dir)
-            res["timings"]["pack"] = time.perf_counter() - t
+            res["metrics"] = evaluate_metrics(run_dir, vqa=bool(spec.get("vqa")),
+                                              device=spec.get("eval_device", "cpu"))
+            res["timings"]["eval"] = time.perf_counter() - t
+            if not spec.get("shared_fs", True):
+                t = time.perf_counter()
+                res["archive"] = pack_folder(run_dir)
+                res["timings"]["pack"] = time.perf_counter() - t
         res["status"] = "done"
     except RadmeshError as e:
         res["error"] = str(e)
@@ -235,7 +242,7 @@ def execute(spec: dict) -> dict:
     return res
 
 
-def _drive(job: Any, run_dir: Path, local: dict[str, str], rep: _Reporter, res: dict) -> dict:
+def _drive(job: Any, run_dir: Path, local: dict[str, str], rep: _Reporter, res: dict, lock: Any) -> dict:
     from radmesh.cli import run_inputs
     from radmesh.run import Run
 
@@ -243,11 +250,11 @@ def _drive(job: Any, run_dir: Path, local: dict[str, str], rep: _Reporter, res: 
                                              target=local.get("target"), config=local.get("config")))
     guidance = CACHE.get(cfg)
     if has_snapshot(run_dir):
-        run = Run.resume(run_dir, guidance=guidance)
+        run = Run.resume(run_dir, guidance=guidance, lock=lock)
         res["resumed_from"] = run.epoch
         rep.event(f"resumed at epoch {run.epoch}/{run.total_epochs} from {run.resumed_from.name}")
     else:
-        run = Run(mesh, sel, cfg, guidance, out_dir=run_dir)
+        run = Run(mesh, sel, cfg, guidance, out_dir=run_dir, lock=lock)
     res["total"] = run.total_epochs
     rep.epoch(run.epoch, run.total_epochs)
     return run.run(lambda info: rep.epoch(info.epoch, run.total_epochs))
