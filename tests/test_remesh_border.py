@@ -47,7 +47,7 @@ def test_no_sliver_along_selection_border(case):
     A = np.random.default_rng(0).random((len(V), 2))
     r = remesh(V, F, mult * mean_edge(V, F), iterations=2, selection=sel, attributes=A)
     check_common(V, F, r, sel_in=sel, attrs=A)
-    changed = r.face_origin < 0
+    changed = (r.face_origin < 0) | (r.vertex_origin[r.faces] < 0).any(1)  # new faces, or a corner moved
     assert changed.sum() > len(F)  # the selection was refined
     q = fq(r.vertices, r.faces)[changed]
     assert q.min() >= 0.5, q.min()

@@ -7,7 +7,7 @@ import numpy as np
 
 from radmesh.remesh._assemble import assemble, input_maps, selected_area_and_lock
 from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, collapse_short_edges, flip_valences,
-                                 split_long_edges, tangential_smooth)
+                                 remove_slivers, split_long_edges, tangential_smooth)
 from radmesh.remesh._project import Surface, interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
 
@@ -33,6 +33,9 @@ _CLEANUP = CollapseRule(below=0.4, max_edge=1.6, cos_min=0.5, passes=2, midpoint
 #: it), and after the cleanup only that quality rule.
 _FLIP = FlipRule(passes=4, fix_q=0.5, valence=True)
 _FLIP_QUALITY = FlipRule(passes=4, fix_q=0.5, valence=False)
+#: Finally, faces below this quality are repaired by flips and vertex moves (at most this many sweeps).
+_SLIVER_Q = 0.5
+_SLIVER_ROUNDS = 4
 
 
 @dataclass(frozen=True)
@@ -261,6 +264,7 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     # collapsing them onto an endpoint (no vertex moves), then flip what is still flat
     collapse_short_edges(w, _CLEANUP)
     flip_valences(w, _FLIP_QUALITY)
+    remove_slivers(w, surf, _SLIVER_Q, _SLIVER_ROUNDS)
     Vo, Fo, So, vo, fo, bf, bo = assemble(w, nV, F)
     Ao = None
     if A is not None:

@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from radmesh.remesh._project import _point, walk_to_surface
 from radmesh.remesh._topology import nxt, prv
 
 
@@ -605,6 +606,53 @@ def _edge_exists(c, d, F, opp, vhe, buf):
 
 
 @njit(nogil=True, cache=True)
+def _flip(w, f, i):
+    """Flip the interior edge ``3 f + i`` (a, b) of faces (a, b, c) and (b, a, d) into (a, d, c), (d, b, c)."""
+    F, opp, val, vhe, forig = w.F, w.opp, w.val, w.vhe, w.forig
+    t = opp[3 * f + i]
+    f1 = t // 3
+    j = t % 3
+    a = F[f, i]
+    b = F[f, (i + 1) % 3]
+    c = F[f, (i + 2) % 3]
+    d = F[f1, (j + 2) % 3]
+    x_bc = opp[3 * f + (i + 1) % 3]
+    x_ca = opp[3 * f + (i + 2) % 3]
+    x_ad = opp[3 * f1 + (j + 1) % 3]
+    x_db = opp[3 * f1 + (j + 2) % 3]
+    F[f, 0] = a
+    F[f, 1] = d
+    F[f, 2] = c
+    F[f1, 0] = d
+    F[f1, 1] = b
+    F[f1, 2] = c
+    opp[3 * f] = x_ad
+    if x_ad >= 0:
+        opp[x_ad] = 3 * f
+    opp[3 * f + 2] = x_ca
+    if x_ca >= 0:
+        opp[x_ca] = 3 * f + 2
+    opp[3 * f1] = x_db
+    if x_db >= 0:
+        opp[x_db] = 3 * f1
+    opp[3 * f1 + 1] = x_bc
+    if x_bc >= 0:
+        opp[x_bc] = 3 * f1 + 1
+    opp[3 * f + 1] = 3 * f1 + 2
+    opp[3 * f1 + 2] = 3 * f + 1
+    forig[f] = -1
+    forig[f1] = -1
+    val[a] -= 1
+    val[b] -= 1
+    val[c] += 1
+    val[d] += 1
+    vhe[a] = 3 * f
+    vhe[d] = 3 * f + 1
+    vhe[c] = 3 * f + 2
+    vhe[b] = 3 * f1 + 1
+
+
+@njit(nogil=True, cache=True)
 def flip_valences(w, rule):
     """Flip interior edges of the :class:`Work` mesh ``w`` among selected vertices when that lowers the
     valence excess (the sum of squared deviations from the target valence).
@@ -707,47 +755,14 @@ def flip_valences(w, rule):
                         continue
                 if _edge_exists(c, d, F, opp, vhe, buf):
                     continue
-                x_bc = opp[3 * f + (i + 1) % 3]
-                x_ca = opp[3 * f + (i + 2) % 3]
-                x_ad = opp[3 * f1 + (j + 1) % 3]
-                x_db = opp[3 * f1 + (j + 2) % 3]
-                F[f, 0] = a
-                F[f, 1] = d
-                F[f, 2] = c
-                F[f1, 0] = d
-                F[f1, 1] = b
-                F[f1, 2] = c
-                opp[3 * f] = x_ad
-                if x_ad >= 0:
-                    opp[x_ad] = 3 * f
-                opp[3 * f + 2] = x_ca
-                if x_ca >= 0:
-                    opp[x_ca] = 3 * f + 2
-                opp[3 * f1] = x_db
-                if x_db >= 0:
-                    opp[x_db] = 3 * f1
-                opp[3 * f1 + 1] = x_bc
-                if x_bc >= 0:
-                    opp[x_bc] = 3 * f1 + 1
-                opp[3 * f + 1] = 3 * f1 + 2
-                opp[3 * f1 + 2] = 3 * f + 1
-                forig[f] = -1
-                forig[f1] = -1
+                _flip(w, f, i)
                 if fix_q > 0.0:
                     badf[f] = r0 < fix_q
                     badf[f1] = r1 < fix_q
-                val[a] -= 1
-                val[b] -= 1
-                val[c] += 1
-                val[d] += 1
                 tch[a] = pas
                 tch[b] = pas
                 tch[c] = pas
                 tch[d] = pas
-                vhe[a] = 3 * f
-                vhe[d] = 3 * f + 1
-                vhe[c] = 3 * f + 2
-                vhe[b] = 3 * f1 + 1
                 nfl += 1
                 break
         total += nfl
@@ -885,3 +900,223 @@ def tangential_smooth(w, lam, cos_min):
         moved[v] = True
         nmoved += 1
     return nmoved
+
+
+@njit(nogil=True, cache=True)
+def _quality(P, x, y, z):
+    """Face quality 4 sqrt(3) A / (l1^2 + l2^2 + l3^2) of triangle (x, y, z): 1 when equilateral."""
+    ux, uy, uz = _fnormal(P, x, y, z)
+    s = _d2(P, x, y) + _d2(P, y, z) + _d2(P, z, x)
+    if s == 0.0:
+        return 0.0
+    return 3.4641016151377544 * np.sqrt(ux * ux + uy * uy + uz * uz) / s
+
+
+@njit(nogil=True, cache=True)
+def _ring_quality(P, F, v, fb, n, px, py, pz):
+    """Worst face quality over the faces of fan ``fb[:n]`` of ``v`` with ``v`` placed at ``p``, and the
+    fan index of that face; ``(-1, -1)`` if a face would turn by 90 degrees or more."""
+    qmin = 2.0
+    kmin = -1
+    for k in range(n):
+        g = fb[k] // 3
+        x0 = F[g, 0]
+        x1 = F[g, 1]
+        x2 = F[g, 2]
+        ox, oy, oz = _fnormal(P, x0, x1, x2)
+        y, z = _others(F, g, v)
+        ax = P[y, 0] - px
+        ay = P[y, 1] - py
+        az = P[y, 2] - pz
+        bx = P[z, 0] - px
+        by = P[z, 1] - py
+        bz = P[z, 2] - pz
+        nx, ny, nz = _cross(ax, ay, az, bx, by, bz)
+        if nx * ox + ny * oy + nz * oz <= 0.0:
+            return -1.0, -1
+        s = ax * ax + ay * ay + az * az + bx * bx + by * by + bz * bz + _d2(P, y, z)
+        q = 3.4641016151377544 * np.sqrt(nx * nx + ny * ny + nz * nz) / s
+        if q < qmin:
+            qmin = q
+            kmin = k
+    return qmin, kmin
+
+
+@njit(nogil=True, cache=True, inline="always")
+def _others(F, g, v):
+    """The two other corners (y, z) of face ``g``, in order after its corner ``v``."""
+    if F[g, 0] == v:
+        return F[g, 1], F[g, 2]
+    if F[g, 1] == v:
+        return F[g, 2], F[g, 0]
+    return F[g, 0], F[g, 1]
+
+
+@njit(nogil=True, cache=True)
+def _apex(P, px, py, pz, y, z):
+    """Apex of the equilateral triangle on edge (y, z), in the plane of (p, y, z), on p's side."""
+    ex = P[z, 0] - P[y, 0]
+    ey = P[z, 1] - P[y, 1]
+    ez = P[z, 2] - P[y, 2]
+    nx, ny, nz = _cross(P[y, 0] - px, P[y, 1] - py, P[y, 2] - pz, P[z, 0] - px, P[z, 1] - py, P[z, 2] - pz)
+    ux, uy, uz = _cross(nx, ny, nz, ex, ey, ez)
+    un = np.sqrt(ux * ux + uy * uy + uz * uz)
+    mx = 0.5 * (P[y, 0] + P[z, 0])
+    my = 0.5 * (P[y, 1] + P[z, 1])
+    mz = 0.5 * (P[y, 2] + P[z, 2])
+    if un == 0.0:
+        return px, py, pz
+    if ux * (px - mx) + uy * (py - my) + uz * (pz - mz) < 0.0:
+        un = -un
+    hgt = 0.8660254037844386 * np.sqrt(ex * ex + ey * ey + ez * ez) / un
+    return mx + hgt * ux, my + hgt * uy, mz + hgt * uz
+
+
+@njit(nogil=True, cache=True)
+def _best_flip(w, f, q_f):
+    """The edge of face ``f`` (quality ``q_f``) whose flip most raises the worse quality of its two
+    triangles, and that worse quality after the flip; ``(-1, q_f)`` if no flip raises it."""
+    P, F, opp, val, sel = w.P, w.F, w.opp, w.val, w.sel
+    best_i = -1
+    best_q = q_f
+    for i in range(3):
+        t = opp[3 * f + i]
+        if t == -1:
+            continue
+        f1 = t // 3
+        j = t % 3
+        a = F[f, i]
+        b = F[f, (i + 1) % 3]
+        c = F[f, (i + 2) % 3]
+        d = F[f1, (j + 2) % 3]
+        if c == d or not sel[d] or val[a] <= 3 or val[b] <= 3:
+            continue
+        qold = min(q_f, _quality(P, b, a, d))
+        n0x, n0y, n0z = _fnormal(P, a, b, c)
+        n1x, n1y, n1z = _fnormal(P, b, a, d)
+        sx = n0x + n1x
+        sy = n0y + n1y
+        sz = n0z + n1z
+        m0x, m0y, m0z = _fnormal(P, a, d, c)
+        m1x, m1y, m1z = _fnormal(P, d, b, c)
+        if m0x * sx + m0y * sy + m0z * sz <= 0.0 or m1x * sx + m1y * sy + m1z * sz <= 0.0:
+            continue
+        qnew = min(_quality(P, a, d, c), _quality(P, d, b, c))
+        if qnew > qold and qnew > best_q and not _edge_exists(c, d, F, opp, w.vhe, w.buf):
+            best_q = qnew
+            best_i = i
+    return best_i, best_q
+
+
+@njit(nogil=True, cache=True)
+def _relocate(w, surf, v, n):
+    """Move free vertex ``v`` (fan in ``w.buf[:n]``) on the input surface to raise the worst quality of
+    its one-ring: a few steps, each towards the apex of the equilateral triangle on the far edge of the
+    ring's worst face (or, first, the centroid of the neighbours), halving the step until the worst
+    quality rises. Returns whether ``v`` moved."""
+    P, F, buf, vface = w.P, w.F, w.buf, w.vface
+    q0, kw = _ring_quality(P, F, v, buf, n, P[v, 0], P[v, 1], P[v, 2])
+    best_q = q0
+    px = P[v, 0]
+    py = P[v, 1]
+    pz = P[v, 2]
+    bf = -1
+    b0 = 0.0
+    b1 = 0.0
+    b2 = 0.0
+    for it in range(8):
+        if it == 0:
+            cx = 0.0
+            cy = 0.0
+            cz = 0.0
+            for kk in range(n):
+                x = _tgt(F, buf[kk])
+                cx += P[x, 0]
+                cy += P[x, 1]
+                cz += P[x, 2]
+            cx /= n
+            cy /= n
+            cz /= n
+        else:
+            if kw < 0:
+                break
+            y, z = _others(F, buf[kw] // 3, v)
+            cx, cy, cz = _apex(P, px, py, pz, y, z)
+        improved = False
+        for step in range(5):
+            tt = 1.0 / (1 << step)
+            fi, e0, e1, e2 = walk_to_surface(px + tt * (cx - px), py + tt * (cy - py), pz + tt * (cz - pz),
+                                             vface[v] if bf < 0 else bf, surf.V, surf.F, surf.opp,
+                                             surf.vstart, surf.vfaces)
+            qx, qy, qz = _point(surf.V, surf.F, fi, e0, e1, e2)
+            q, k2 = _ring_quality(P, F, v, buf, n, qx, qy, qz)
+            if q > best_q + 1e-9:
+                best_q = q
+                kw = k2
+                px = qx
+                py = qy
+                pz = qz
+                bf = fi
+                b0 = e0
+                b1 = e1
+                b2 = e2
+                improved = True
+                break
+        if not improved and it > 0:
+            break
+    if bf < 0:
+        return False
+    P[v, 0] = px
+    P[v, 1] = py
+    P[v, 2] = pz
+    vface[v] = bf
+    w.bary[v, 0] = b0
+    w.bary[v, 1] = b1
+    w.bary[v, 2] = b2
+    w.moved[v] = True
+    return True
+
+
+@njit(nogil=True, cache=True)
+def remove_slivers(w, surf, q_min, rounds):
+    """Raise every face of the :class:`Work` mesh ``w`` among selected vertices whose quality is below
+    ``q_min``, by local moves that never lower the worst quality around them.
+
+    For each such face, in order: flip the one of its edges that most raises the worse quality of the two
+    triangles it bounds; else move one of its free corners (selected, not locked, not on a boundary) on
+    the input surface ``surf`` (a :class:`radmesh.remesh._project.Surface`) where the worst quality of its
+    one-ring is higher, without folding a face (see :func:`_relocate`). Locked vertices never move, so a face against the selection border is repaired by
+    moving its apex away from the long locked edge that it cannot split. ``rounds`` sweeps at most.
+    Returns the number of flips and moves made.
+    """
+    P, F, opp, vhe, sel, lock, vb, buf = w.P, w.F, w.opp, w.vhe, w.sel, w.lock, w.vb, w.buf
+    total = 0
+    for _round in range(rounds):
+        nfix = 0
+        for f in range(w.cnt[1]):
+            if F[f, 0] < 0:
+                continue
+            if not (sel[F[f, 0]] and sel[F[f, 1]] and sel[F[f, 2]]):
+                continue
+            q_f = _quality(P, F[f, 0], F[f, 1], F[f, 2])
+            if q_f >= q_min:
+                continue
+            i, _q = _best_flip(w, f, q_f)
+            if i >= 0:
+                _flip(w, f, i)
+                nfix += 1
+                continue
+            for k in range(3):
+                v = F[f, k]
+                if lock[v] or vb[v] or not sel[v]:
+                    continue
+                n = fan(v, opp, vhe, buf)
+                if n < 0:
+                    continue
+                if _relocate(w, surf, v, n):
+                    nfix += 1
+                    break
+        total += nfix
+        if nfix == 0:
+            break
+    return total
