@@ -243,3 +243,39 @@ def test_bad_requests_are_refused_clearly(problem, tmp_path):
         Session.open(tmp_path / "nowhere")
     with pytest.raises(RunError, match="no edit"):
         s.geometry("edit-99")
+
+
+def test_a_session_in_use_is_refused_to_another_process(grown):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    s = grown[0]
+    code = ("import sys; from radmesh.session import Session; from radmesh.errors import RunLocked\n"
+            f"try:\n    Session.open({str(s.directory)!r})\nexcept RunLocked as e:\n    print(e); sys.exit(3)")
+    r = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 3 and f"in use by pid {__import__('os').getpid()}" in r.stdout
+    # this process may reopen it (the viewer does), and the lock lasts until the last one closes
+    again = Session.open(s.directory)
+    again.close()
+    r = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 3
+
+
+def test_reopen_leaves_damaged_snapshots_out_of_the_timeline(grown, tmp_path):
+    s, e1, _, _ = grown
+    s.save()
+    copy = tmp_path / "copy"
+    shutil.copytree(s.directory, copy, ignore=shutil.ignore_patterns(".lock"))
+    names = [t.name for t in s.timeline(e1.id)]
+    snap = copy / "edits" / e1.id / "run" / "snapshots" / f"{names[1]}.npz"
+    data = bytearray(snap.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    snap.write_bytes(bytes(data))
+    with Session.open(copy) as r:
+        assert [p.name for p, _ in r.damaged] == [snap.name] and "sha256" in r.damaged[0][1]
+        assert [t.name for t in r.timeline(e1.id)] == [n for n in names if n != names[1]]
+        assert np.array_equal(r.geometry(e1.id, -1).vertices, s.geometry(e1.id, -1).vertices)
+        assert snap.read_bytes() == bytes(data)  # left as it was

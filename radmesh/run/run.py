@@ -14,7 +14,6 @@ The CLI and the viewer drive the same object: ``while not run.done: run.step()``
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -26,7 +25,7 @@ from radmesh.device import resolve_device
 from radmesh.errors import MeshError, RunError
 from radmesh.run.adam import Adam
 from radmesh.run.lock import RunLock
-from radmesh.run.schema import (CHECKPOINT, SNAPSHOT_DIR, checksum_path, parse_snapshot_name, remove,
+from radmesh.run.schema import (CHECKPOINT, SNAPSHOT_DIR, parse_snapshot_name, remove, set_aside,
                                 snapshot_files, snapshot_name)
 from radmesh.run.state import RunState, read_state, state_arrays, write_state
 from radmesh.run.types import EpochInfo, Snapshot
@@ -135,8 +134,9 @@ def initial_state(mesh: Any, selection: Any, config: Any, *, normalization: Any 
     if normalization is None:
         Vn, normalization = normalize(V)
         Vn = np.asarray(Vn, dtype=np.float64)
+        user_vertices = V.copy()  # exports write these numbers where the run keeps a vertex
     else:
-        Vn = V
+        Vn, user_vertices = V, None
     local = not bool(sel.all())
     avglen = float(mean_edge_length(Vn, F))
     t0 = time.perf_counter()
@@ -164,7 +164,8 @@ def initial_state(mesh: Any, selection: Any, config: Any, *, normalization: Any 
                     avglen_post_init=avglen_post_init, inflation=inflation, selection_volume=volume,
                     vertices=np.ascontiguousarray(Vb, dtype=np.float64), faces=Fb, selection=selb,
                     face_origin=face_origin, original_xyz=original_xyz,
-                    preprocess_seconds=time.perf_counter() - t0, last_target_length=target_length)
+                    preprocess_seconds=time.perf_counter() - t0, last_target_length=target_length,
+                    user_vertices=user_vertices)
 
 
 def _newest_state(run_dir: Path) -> tuple[RunState, Path, list[tuple[Path, str]]]:
@@ -193,27 +194,6 @@ def _newest_state(run_dir: Path) -> tuple[RunState, Path, list[tuple[Path, str]]
                        + "; ".join(f"{p.name}: {why}" for p, why in skipped))
     raise RunError(f"{run_dir} holds no snapshot or checkpoint to resume from (expected "
                    f"{run_dir / SNAPSHOT_DIR}/rmsh*-epoch*.npz)")
-
-
-def _set_aside(path: Path) -> Path:
-    """Rename a damaged file (and its checksum) to ``NAME.damaged[.N]`` so that nothing overwrites
-    it; returns the new path (the old one if it cannot be renamed)."""
-    dst = path.with_name(path.name + ".damaged")
-    n = 1
-    while dst.exists():
-        dst = path.with_name(f"{path.name}.damaged.{n}")
-        n += 1
-    try:
-        os.replace(path, dst)
-    except OSError:
-        return path
-    side = checksum_path(path)
-    if side.exists():
-        try:
-            os.replace(side, checksum_path(dst))
-        except OSError:
-            pass
-    return dst
 
 
 class Run:
@@ -286,6 +266,7 @@ class Run:
         self.original_vertices = state.original_vertices
         self.original_faces = state.original_faces
         self.original_selection = state.original_selection
+        self.user_vertices = state.user_vertices
         self.local = not bool(state.original_selection.all())
         self.avglen = float(state.avglen)
         self.avglen_post_init = float(state.avglen_post_init)
@@ -344,7 +325,7 @@ class Run:
             q=self.q.detach().clone(), current=self.vertices,
             nan_grad_total=self.nan_grad_total, seconds=self.seconds,
             preprocess_seconds=self.preprocess_seconds, last_target_length=self.last_target_length,
-            snapshots=list(self.snapshots))
+            snapshots=list(self.snapshots), user_vertices=self.user_vertices)
 
     def _attach_guidance(self) -> None:
         attach = getattr(self.guidance, "attach", None)
@@ -708,7 +689,7 @@ class Run:
                 if sn.epoch <= state.epoch:
                     snaps.append(sn)
             state.snapshots = snaps
-            skipped = [(p, why, _set_aside(p)) for p, why in skipped]
+            skipped = [(p, why, set_aside(p)) for p, why in skipped]
             if guidance is None:
                 from radmesh.guidance import make_guidance
 
@@ -726,11 +707,19 @@ class Run:
 
     # ------------------------------------------------------------------ outputs
     def export_mesh(self, path: str | Path, *, vertices: np.ndarray | None = None) -> None:
-        """Write the current (or given) mesh in the user's original units, with the selection."""
+        """Write the current (or given) mesh in the user's original units, with the selection.
+
+        A vertex the run kept (an unselected one, bit-identical to its input row in the normalized
+        frame) is written with the user's own coordinates, not a unit conversion of them, so it
+        matches the input file exactly."""
         from radmesh.mesh import save_mesh
 
-        V = self.normalization.inverse(self.vertices if vertices is None else vertices)
-        save_mesh(path, np.asarray(V), self.faces, vertex_attributes={"selection": self.selection.astype(np.float64)})
+        Vn = np.asarray(self.vertices if vertices is None else vertices, dtype=np.float64)
+        V = np.asarray(self.normalization.inverse(Vn))
+        if self.user_vertices is not None:
+            V = _restore_kept(V, Vn, self.selection, self.original_vertices, self.original_selection,
+                              self.user_vertices)
+        save_mesh(path, V, self.faces, vertex_attributes={"selection": self.selection.astype(np.float64)})
 
     def finish(self) -> dict:
         """Write final.obj/.ply, summary.json, renders/turntable.png and evolution.gif, release the
@@ -779,6 +768,20 @@ class Run:
         frames = [turntable(s.vertices, s.faces, n=1, resolution=256) for s in self.snapshots]
         frames.append(turntable(self.vertices, self.faces, n=1, resolution=256))
         atomic_write_bytes(out / "evolution.gif", _gif_bytes(frames))
+
+
+def _restore_kept(V: np.ndarray, Vn: np.ndarray, sel: np.ndarray, V0n: np.ndarray, sel0: np.ndarray,
+                  V0: np.ndarray) -> np.ndarray:
+    """``V (V,3)`` user-unit export of ``Vn`` (normalized, selection ``sel``) with the unselected rows
+    that are bit-identical to the input's unselected rows ``V0n[~sel0]`` (taken in order; the
+    remesher keeps them and their order) replaced by the user's own ``V0[~sel0]``."""
+    keep, keep0 = np.flatnonzero(~sel), np.flatnonzero(~sel0)
+    if len(keep) != len(keep0):
+        return V
+    same = np.all(Vn[keep] == V0n[keep0], axis=1)
+    V = V.copy()
+    V[keep[same]] = V0[keep0[same]]
+    return V
 
 
 def _png_bytes(img: np.ndarray) -> bytes:

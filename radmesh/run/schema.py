@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 import re
 import zipfile
 import zlib
@@ -85,6 +86,28 @@ def remove(path: str | Path) -> None:
     """Delete a file written by :func:`write_npz` and its sidecar (absent ones are fine)."""
     checksum_path(path).unlink(missing_ok=True)
     Path(path).unlink(missing_ok=True)
+
+
+def set_aside(path: str | Path) -> Path:
+    """Rename a damaged file (and its checksum) to ``NAME.damaged[.N]`` so that nothing overwrites
+    it; returns the new path (the old one if it cannot be renamed)."""
+    path = Path(path)
+    dst = path.with_name(path.name + ".damaged")
+    n = 1
+    while dst.exists():
+        dst = path.with_name(f"{path.name}.damaged.{n}")
+        n += 1
+    try:
+        os.replace(path, dst)
+    except OSError:
+        return path
+    side = checksum_path(path)
+    if side.exists():
+        try:
+            os.replace(side, checksum_path(dst))
+        except OSError:
+            pass
+    return dst
 
 
 def _npz_value(v: Any) -> np.ndarray:

@@ -6,13 +6,18 @@ Folder layout (everything written atomically)::
     DIR/original.npz            the input mesh in the user's units (vertices, faces[, corner_uvs])
     DIR/edits/<id>/base.npz     the edit's base geometry, in the run's normalized frame
                                 (vertices, faces, base_origin = original face per base face or -1)
-    DIR/edits/<id>/selection.npy
+    DIR/edits/<id>/selection.npz  (selection (V,) bool on the base)
     DIR/edits/<id>/run/         the Run's folder (config.json, log.csv, snapshots/, checkpoint.npz, final.*)
     DIR/edits/<id>/result.npz   the latest deformed state past the last snapshot (written at Stop and Done)
 
 ``session.json`` is rewritten at every snapshot (from the worker thread, under a lock), so a crash
 or kill loses at most one remesh interval; a node found "running" on load is "interrupted" and can
 be resumed with :meth:`Session.resume`.
+
+Every ``.npz`` carries a sha256 sidecar (``radmesh.run.schema``). On :meth:`Session.open`, damaged
+snapshots and results are left out of their node's timeline and listed in ``session.damaged``.
+A session holds its folder's lock (``DIR/.lock``, ``radmesh.run.lock``) until :meth:`close`: a
+second process (another viewer) gets ``RunLocked``; this process may reopen the folder.
 
 Example:
     >>> s = Session((V, F), "my_session")                              # doctest: +SKIP
@@ -33,8 +38,10 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from radmesh.atomic import atomic_savez, atomic_write_text
+from radmesh.atomic import atomic_write_text
 from radmesh.errors import MeshError, RunError, SelectionError
+from radmesh.run.lock import RunLock
+from radmesh.run.schema import damage, read_npz, set_aside, snapshot_files, write_npz
 from radmesh.run.types import Snapshot, load_snapshot
 from radmesh.session.tree import EditNode
 from radmesh.session.worker import RunWorker
@@ -105,7 +112,8 @@ class Session:
         if (self.directory / "session.json").exists():
             raise RunError(f"{self.directory} already holds a session; open it with Session.open "
                            "(radmesh-viewer --session DIR) or choose another folder")
-        self.directory.mkdir(parents=True, exist_ok=True)
+        self._folder_lock = RunLock(self.directory, command="radmesh session", share_in_process=True).acquire()
+        self.damaged: list[tuple[Path, str]] = []
         self.original_vertices, self.original_faces = V, F
         self.corner_uvs = None if uvs is None else np.asarray(uvs, dtype=np.float64)
         self.source_path = None if src is None else str(src)
@@ -114,10 +122,8 @@ class Session:
         self.current = "original"
         self._lock = threading.RLock()
         self._next_id = 1
-        arrays = {"vertices": V, "faces": F}
-        if self.corner_uvs is not None:
-            arrays["corner_uvs"] = self.corner_uvs
-        atomic_savez(self.directory / "original.npz", **arrays)
+        arrays = {"vertices": V, "faces": F, "corner_uvs": self.corner_uvs}
+        write_npz(self.directory / "original.npz", arrays)
         self.has_texture = False
         if tex_path is not None and self.corner_uvs is not None:
             from radmesh.texture import load_texture
@@ -135,16 +141,26 @@ class Session:
             RunError: the folder is missing, has no ``session.json``, or it is unreadable.
         """
         d = Path(directory)
+        if not (d / "session.json").is_file():
+            raise RunError(f"cannot open session {d}: it has no session.json. A session folder holds "
+                           "session.json and original.npz (written by the viewer's Save)")
+        lock = RunLock(d, command="radmesh session", share_in_process=True).acquire()
         try:
             meta = json.loads((d / "session.json").read_text())
-            with np.load(d / "original.npz", allow_pickle=False) as z:
-                V, F = np.asarray(z["vertices"]), np.asarray(z["faces"])
-                uvs = np.asarray(z["corner_uvs"]) if "corner_uvs" in z else None
+            z = read_npz(d / "original.npz")
+            V, F = np.asarray(z["vertices"]), np.asarray(z["faces"])
+            uvs = np.asarray(z["corner_uvs"]) if "corner_uvs" in z else None
+        except RunError as e:
+            lock.release()
+            raise RunError(f"cannot open session {d}: {e}") from None
         except (OSError, ValueError, KeyError) as e:
+            lock.release()
             raise RunError(f"cannot open session {d}: {e}. A session folder holds session.json and "
                            "original.npz (written by the viewer's Save)") from None
         self = cls.__new__(cls)
         self.directory = d
+        self._folder_lock = lock
+        self.damaged = []
         self.original_vertices, self.original_faces, self.corner_uvs = V, F, uvs
         self.source_path = meta.get("source_path")
         self.has_texture = bool(meta.get("texture")) and (d / TEXTURE_FILE).exists() and uvs is not None
@@ -166,6 +182,16 @@ class Session:
                 self._rescan_snapshots(node)
         return self
 
+    def close(self) -> None:
+        """Release the session folder's lock (stop any running edit first). Idempotent."""
+        self._folder_lock.release()
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
     def to_json(self) -> str:
         with self._lock:
             return json.dumps({"version": SESSION_VERSION, "source_path": self.source_path,
@@ -181,8 +207,15 @@ class Session:
                 dst = Path(directory)
                 if (dst / "session.json").exists():
                     raise RunError(f"{dst} already holds a session; pick an empty folder")
-                shutil.copytree(self.directory, dst, dirs_exist_ok=True)
-                self.directory = dst
+                lock = RunLock(dst, command="radmesh session", share_in_process=True).acquire()
+                try:
+                    shutil.copytree(self.directory, dst, dirs_exist_ok=True,
+                                    ignore=shutil.ignore_patterns(".lock"))
+                except OSError as e:
+                    lock.release()
+                    raise RunError(f"cannot copy the session to {dst}: {e}") from None
+                self._folder_lock.release()
+                self._folder_lock, self.directory = lock, dst
             atomic_write_text(self.directory / "session.json", self.to_json())
             return self.directory
 
@@ -242,11 +275,14 @@ class Session:
             Vn, F, sel, fo, epoch = s.vertices, s.faces, s.selection, s.face_origin, s.epoch
             layers, oxyz = dict(s.layers), s.original_xyz
         else:
-            with np.load(e.path, allow_pickle=False) as z:
+            z = read_npz(e.path)
+            try:
                 Vn, F, sel, fo = (np.asarray(z[k]) for k in ("vertices", "faces", "selection", "face_origin"))
                 epoch = int(z["epoch"])
-                layers = {k[len("layer_"):]: np.asarray(z[k]) for k in z.files if k.startswith("layer_")}
-                oxyz = np.asarray(z["original_xyz"]) if "original_xyz" in z.files else None
+            except KeyError as err:
+                raise RunError(f"{e.path} is not a session result (no {err} array)") from None
+            layers = {k[len("layer_"):]: np.asarray(z[k]) for k in z if k.startswith("layer_")}
+            oxyz = np.asarray(z["original_xyz"]) if "original_xyz" in z else None
         uv = self._uv_origin(node_id, np.asarray(F), fo, sel)
         V = norm.inverse(Vn) if norm is not None else np.asarray(Vn, dtype=np.float64)
         if oxyz is not None:
@@ -256,8 +292,7 @@ class Session:
 
     def _uv_origin(self, node_id: str, F: np.ndarray, face_origin: np.ndarray, selection: np.ndarray) -> np.ndarray:
         """Input face whose UVs each face keeps (-1: made by remeshing or touching the selection)."""
-        with np.load(self.node_dir(node_id) / "base.npz", allow_pickle=False) as z:
-            base_origin = np.asarray(z["base_origin"], dtype=np.int64)
+        base_origin = np.asarray(read_npz(self.node_dir(node_id) / "base.npz")["base_origin"], dtype=np.int64)
         fo = np.asarray(face_origin).astype(np.int64)
         ok = (fo >= 0) & (fo < len(base_origin))
         uv = np.where(ok, base_origin[np.clip(fo, 0, len(base_origin) - 1)], -1)
@@ -318,9 +353,9 @@ class Session:
                             normalization=None if g.normalization is None else g.normalization.to_dict())
             d = self.node_dir(nid)
             d.mkdir(parents=True, exist_ok=True)
-            atomic_savez(d / "base.npz", vertices=g.normalized, faces=g.faces, base_origin=g.uv_origin)
+            write_npz(d / "base.npz", {"vertices": g.normalized, "faces": g.faces, "base_origin": g.uv_origin})
             sel = np.ones(len(g.vertices), bool) if selection is None else selection
-            atomic_savez(d / "selection.npz", selection=sel)
+            write_npz(d / "selection.npz", {"selection": sel})
             self.nodes[nid] = node
             p.children.append(nid)
             self.current = nid
@@ -334,10 +369,9 @@ class Session:
         if node.is_root:
             raise RunError("the original is not an edit; make one with new_edit")
         d = self.node_dir(node_id)
-        with np.load(d / "base.npz", allow_pickle=False) as z:
-            V, F = np.asarray(z["vertices"]), np.asarray(z["faces"])
-        with np.load(d / "selection.npz", allow_pickle=False) as z:
-            sel = np.asarray(z["selection"], bool)
+        z = read_npz(d / "base.npz")
+        V, F = np.asarray(z["vertices"]), np.asarray(z["faces"])
+        sel = np.asarray(read_npz(d / "selection.npz")["selection"], bool)
         from radmesh.mesh import Normalization
 
         norm = Normalization.from_dict(node.normalization) if node.parent != "original" and node.normalization else None
@@ -452,9 +486,14 @@ class Session:
             node.seconds = float(getattr(run, "seconds", 0.0))
             node.snapshots = [Path(s.path).name if s.path is not None else f"{s.name}.npz"
                               for s in run.snapshots]
-            if kind != "error":
-                self._write_result(node_id, run)
-            self.save()
+            try:
+                if kind != "error":
+                    self._write_result(node_id, run)
+                self.save()
+            finally:
+                close = getattr(run, "close", None)  # release the run folder's lock
+                if close is not None:
+                    close()
 
     def _write_result(self, node_id: str, run: Any) -> None:
         extra: dict[str, np.ndarray] = {}
@@ -463,11 +502,11 @@ class Session:
         if getattr(run, "original_xyz", None) is not None:
             extra["original_xyz"] = np.asarray(run.original_xyz, np.float64)
         # uncompressed: written from the worker thread at every snapshot, zlib would stall the run
-        atomic_savez(self.node_dir(node_id) / "result.npz", compressed=False,
-                     vertices=np.asarray(run.vertices, np.float64),
-                     faces=np.asarray(run.faces, np.int64), selection=np.asarray(run.selection, bool),
-                     face_origin=np.asarray(getattr(run, "face_origin", np.full(len(run.faces), -1)), np.int64),
-                     epoch=np.int64(run.epoch), **extra)
+        write_npz(self.node_dir(node_id) / "result.npz", {
+            "vertices": np.asarray(run.vertices, np.float64), "faces": np.asarray(run.faces, np.int64),
+            "selection": np.asarray(run.selection, bool),
+            "face_origin": np.asarray(getattr(run, "face_origin", np.full(len(run.faces), -1)), np.int64),
+            "epoch": np.int64(run.epoch), **extra}, compressed=False)
 
     def mark_error(self, node_id: str, message: str) -> None:
         """Record a failed run (called by the GUI on an ``"error"`` update)."""
@@ -478,13 +517,24 @@ class Session:
             self.save()
 
     def _rescan_snapshots(self, node: EditNode) -> None:
-        """After a crash the snapshot folder may be ahead of session.json: trust the folder."""
-        sd = self.run_dir(node.id) / "snapshots"
-        if sd.is_dir():
-            names = sorted((p.name for p in sd.glob("rmsh*-epoch*.npz")),
-                           key=lambda n: int(n[4:].split("-")[0]))
-            if names:
-                node.snapshots = names
+        """After a crash the snapshot folder may be ahead of session.json: trust the folder. Damaged
+        snapshots (and a damaged result.npz) leave the timeline and go to ``self.damaged``."""
+        files = snapshot_files(self.run_dir(node.id))
+        intact = []
+        for p in files:
+            why = damage(p)
+            if why is None:
+                intact.append(p.name)
+            else:
+                self.damaged.append((p, why))
+        if files:
+            node.snapshots = intact
+        res = self.node_dir(node.id) / "result.npz"
+        if res.exists():
+            why = damage(res)
+            if why is not None:
+                self.damaged.append((res, why))
+                set_aside(res)
 
     # ---------------------------------------------------------------------------- export
     def export(self, node_id: str, path: str | Path, index: int = -1) -> Path:
