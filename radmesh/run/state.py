@@ -15,7 +15,9 @@ Snapshot keys are a superset of the official drmsh format (docs/architecture.md,
 
 plus ``radmesh_*`` keys holding what a resume needs: the schema version, the remesh index and
 epoch, the normalization, the Adam moments and step, the run's and the guidance's RNG states, and
-the epoch history; a checkpoint adds ``radmesh_q`` and ``radmesh_current``; ``layer_*`` are the
+the epoch history, and ``radmesh_user_verts (V0,3) f64`` (the input in the user's units exactly as
+loaded, when the run was started from them); a checkpoint adds ``radmesh_q`` and
+``radmesh_current``; ``layer_*`` are the
 attribute layers of a snapshot (``radmesh.run.layers``). File names, checksums and the reader are
 in ``radmesh.run.schema``.
 """
@@ -49,6 +51,9 @@ class RunState:
     rest and current = vertices, as right after a remesh); ``rng`` the run's torch generator state
     (None: seeded from ``config.seed``); ``guidance_rng`` the guidance's (None: leave it as is).
     ``snapshots`` are the in-memory snapshots up to ``epoch`` (not written with the state).
+    ``user_vertices (V0,3) float64`` is the input in the user's units exactly as loaded (None when
+    unknown: a run started in the normalized frame, or a file written before it was recorded);
+    exports write these numbers for the unselected vertices instead of a unit conversion.
     """
 
     config: Any
@@ -81,6 +86,7 @@ class RunState:
     preprocess_seconds: float = 0.0
     last_target_length: float | None = None
     snapshots: list[Snapshot] = field(default_factory=list)
+    user_vertices: np.ndarray | None = None
 
 
 def history_json(history: list[EpochInfo]) -> str:
@@ -122,6 +128,7 @@ def state_arrays(s: RunState, *, layers: dict[str, np.ndarray] | None = None) ->
         "radmesh_guidance_rng": None if s.guidance_rng is None else tensor_blob(s.guidance_rng),
         "radmesh_q": s.q,
         "radmesh_current": s.current,
+        "radmesh_user_verts": s.user_vertices,
     }
     for name, arr in (layers or {}).items():
         d[f"layer_{name}"] = arr
@@ -166,6 +173,8 @@ def state_from_arrays(d: dict[str, Any]) -> RunState:
         seconds=float(misc["seconds"]),
         preprocess_seconds=float(misc["preprocess_seconds"]),
         last_target_length=misc.get("target_length"),
+        user_vertices=(np.asarray(d["radmesh_user_verts"], dtype=np.float64)
+                       if "radmesh_user_verts" in d else None),
     )
 
 
