@@ -149,10 +149,19 @@ def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=No
         loc["snapshots_exact"] = all(d["drift_exact"] for d in per)
         if sel_f is not None:
             try:
-                fd = unselected_drift(s0.vertices, s0.selection, Vf, sel_f)
+                # an export of a run that recorded the user's input writes their own numbers for the
+                # unselected vertices: compare those in user units, bit for bit
+                user = (final_frame == "user units" and rec.user_vertices is not None
+                        and rec.original_selection is not None
+                        and len(rec.user_vertices) == len(rec.original_selection))
+                if user:
+                    fd = unselected_drift(rec.user_vertices, rec.original_selection, rec.final.vertices, sel_f)
+                else:
+                    fd = unselected_drift(s0.vertices, s0.selection, Vf, sel_f)
                 loc["final_drift"] = fd
+                loc["final_drift_units"] = "user" if user else "run"
                 size = float(np.ptp(s0.vertices, axis=0).max())
-                exported = final_frame == "user units"
+                exported = final_frame == "user units" and not user
                 tol = EXPORT_DRIFT_TOL * size if exported else 0.0
                 loc["final_drift_tolerance"] = tol
                 dmax = max(dmax, fd["drift_max"] if fd["drift_max"] > tol else 0.0)

@@ -94,7 +94,9 @@ class RunRecord:
 
     ``snapshots`` are sorted by remesh index; ``original_*`` are the run's input (normalized, before
     inflation) from snapshot 0; ``final`` is ``final.ply`` (or ``final.obj``); ``frame`` maps the
-    run's normalized frame to user units (``frame.inverse``) when the snapshots record it.
+    run's normalized frame to user units (``frame.inverse``) when the snapshots record it;
+    ``user_vertices`` are the input's vertices in the user's units exactly as loaded (snapshot 0's
+    ``radmesh_user_verts``; None for runs that did not record them).
     """
 
     path: Path
@@ -109,6 +111,7 @@ class RunRecord:
     frame: Normalization | None
     avglen: float | None = None
     avglen_post_init: float | None = None
+    user_vertices: np.ndarray | None = None
 
     @property
     def local(self) -> bool:
@@ -149,7 +152,7 @@ def load_run_dir(path: str | Path) -> RunRecord:
                 s.epoch = int(m.group(2))
             snaps.append(s)
     snaps.sort(key=lambda s: (s.index, s.epoch))
-    ov = of = osel = None
+    ov = of = osel = uv = None
     frame = None
     if snaps:
         with np.load(snaps[0].path, allow_pickle=False) as z:
@@ -159,6 +162,8 @@ def load_run_dir(path: str | Path) -> RunRecord:
                 osel = np.asarray(z["original_vsel"], bool) if "original_vsel" in z else np.ones(len(ov), bool)
             if "radmesh_normalization" in z:
                 frame = frame_from_json(str(z["radmesh_normalization"]))
+            if "radmesh_user_verts" in z:
+                uv = np.asarray(z["radmesh_user_verts"], np.float64)
         with np.load(snaps[-1].path, allow_pickle=False) as z:
             avg = float(z["radmesh_avglen"]) if "radmesh_avglen" in z else None
             avg_post = float(z["radmesh_avglen_post_init"]) if "radmesh_avglen_post_init" in z else None
@@ -173,7 +178,7 @@ def load_run_dir(path: str | Path) -> RunRecord:
         raise RunError(f"{p} has neither snapshots/ nor final.ply/final.obj: is it a RADmesh run directory?")
     log = read_log(p / "log.csv") if (p / "log.csv").exists() else {}
     return RunRecord(p, _json(p / "config.json"), _json(p / "summary.json"), log, snaps, ov, of, osel, final, frame,
-                     avg, avg_post)
+                     avg, avg_post, user_vertices=uv)
 
 
 def find_target_length(summary: dict, config: dict, record: "RunRecord | None" = None) -> float | None:
