@@ -30,8 +30,9 @@ def _run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--select", "--selection", dest="select", default=None,
                    help="vertex selection: .npy bool mask or int indices, or a text file of vertex indices, "
                         "numbered as in the mesh file; omit for a global deformation")
-    p.add_argument("--preset", choices=["local", "global"], default=None,
-                   help="the paper's hyperparameters (default: local with a selection, global without)")
+    p.add_argument("--preset", choices=["local", "global", "fit"], default=None,
+                   help="the paper's hyperparameters (default: local with a selection, global without); "
+                        "fit: reconstruction settings for --guidance target (fit a template to a scan)")
     p.add_argument("--guidance", choices=["csd", "sds", "target"], default=None, help="guidance backend")
     p.add_argument("--target", default=None, help="reference mesh for --guidance target")
     p.add_argument("--epochs", type=int, default=None, help="number of epochs")

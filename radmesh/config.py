@@ -618,11 +618,11 @@ _PRESET_VALUES: dict[str, dict[str, Any]] = {
     "fit": {
         "preset": "fit",
         "epochs": 500,
-        "optim": {"lr": 0.01, "accum_steps": 1},
+        "optim": {"lr": 0.04, "lr_schedule": "0.04>0.005:500", "accum_steps": 1},
         "render": {"views": 8, "resolution": 256, "elevation": [-80.0, 80.0], "distance": [3.0, 3.0],
                    "fov": [40.0, 40.0], "adapt_distance": False},
         "remesh": {"every": 50, "init_iterations": 0, "init_multiplier": 1.0,
-                   "target_schedule": "1.0>0.45:5"},
+                   "target_schedule": "1.0>0.45:8"},
         "inflate": {"enabled": False},
         "guidance": {"kind": "target"},
     },
