@@ -6,11 +6,14 @@ import numpy as np
 import torch
 
 from radmesh.errors import RenderError
-from radmesh.render.topology import as_int32_numpy
+from radmesh.render.topology import TopologyHash, as_int32_numpy
 
 
 def check_pos(pos: torch.Tensor, name: str = "pos") -> None:
-    """``pos`` must be a float32 (B,V,4) tensor with finite entries."""
+    """``pos`` must be a float32 (B,V,4) tensor with finite entries.
+
+    Finiteness is reduced on the tensor's own device; only the one resulting flag reaches the host
+    (a meta tensor has no values and is not checked)."""
     if not isinstance(pos, torch.Tensor):
         raise RenderError(f"{name} must be a torch tensor of shape (B,V,4), got {type(pos)}")
     if pos.ndim != 3 or pos.shape[-1] != 4:
@@ -18,7 +21,7 @@ def check_pos(pos: torch.Tensor, name: str = "pos") -> None:
                           f"{tuple(pos.shape)}")
     if pos.dtype != torch.float32:
         raise RenderError(f"{name} must be float32, got {pos.dtype}")
-    if not np.isfinite(pos.detach().cpu().numpy()).all():
+    if pos.device.type != "meta" and not bool(torch.isfinite(pos.detach()).all()):
         raise RenderError(f"{name} contains NaN or infinite coordinates; check the vertices and "
                           "the camera matrices")
 
@@ -30,6 +33,35 @@ def check_tri(tri, num_vertices: int) -> np.ndarray:
         raise RenderError(f"triangle index {int(t.max())} is out of range for {num_vertices} "
                           "vertices")
     return t
+
+
+def device_tri(tri, num_vertices: int, device: torch.device,
+               topology_hash: TopologyHash | None = None) -> torch.Tensor:
+    """``tri`` as the contiguous int32 (F,3) tensor on ``device`` that nvdiffrast takes, checked.
+
+    With a ``topology_hash`` of the same triangles the hash's cached device copy is returned and
+    nothing is read back or uploaded again. An integer tensor already on ``device`` is range-checked
+    there (one read-back of its min and max) and used as is when it is int32 and contiguous.
+    Anything else goes through :func:`check_tri` on the host and is uploaded.
+    """
+    if topology_hash is not None and topology_hash.matches(tri):
+        if topology_hash.max_index >= num_vertices:
+            raise RenderError(f"triangle index {topology_hash.max_index} is out of range for "
+                              f"{num_vertices} vertices")
+        return topology_hash.device_triangles(device)
+    if isinstance(tri, torch.Tensor) and tri.device == device:
+        if tri.dtype.is_floating_point or tri.dtype.is_complex or tri.dtype == torch.bool:
+            raise RenderError(f"triangles must be an integer tensor, got {tri.dtype}")
+        if tri.ndim != 2 or tri.shape[1] != 3:
+            raise RenderError(f"triangles must have shape (F,3), got {tuple(tri.shape)}")
+        if tri.numel() and device.type != "meta":
+            lo, hi = (int(x) for x in torch.stack(torch.aminmax(tri)).tolist())
+            if lo < 0 or hi > np.iinfo(np.int32).max:
+                raise RenderError("triangle indices must be non-negative and fit in int32")
+            if hi >= num_vertices:
+                raise RenderError(f"triangle index {hi} is out of range for {num_vertices} vertices")
+        return tri.to(torch.int32).contiguous()
+    return torch.as_tensor(check_tri(tri, num_vertices), device=device)
 
 
 def check_resolution(resolution) -> tuple[int, int]:

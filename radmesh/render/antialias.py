@@ -16,8 +16,8 @@ import torch
 
 from radmesh.errors import RenderError
 from radmesh.render import _kernels as K
-from radmesh.render._validate import check_pos, check_rast, check_tri
-from radmesh.render.backend import resolve_backend
+from radmesh.render._validate import check_pos, check_rast, check_tri, device_tri
+from radmesh.render.backend import nvdiffrast_module, resolve_backend
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
 
 
@@ -57,7 +57,8 @@ def antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri,
     """Antialias silhouettes of ``color`` and give visibility gradients to ``pos``.
 
     Args:
-        color: (B,H,W,C) float32 image (any C), e.g. shaded colour composited on background.
+        color: (B,H,W,C) floating image (any C), e.g. shaded colour composited on background;
+            antialiased in float32 on both backends, as nvdiffrast requires.
         rast: (B,H,W,4) output of :func:`rasterize` for the same ``pos``/``tri``.
         pos: (B,V,4) float32 clip-space positions.
         tri: (F,3) triangles (the mesh must be welded: shared vertex indices).
@@ -80,20 +81,28 @@ def antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri,
                           f"{tuple(color.shape) if isinstance(color, torch.Tensor) else type(color)}")
     if pos.shape[0] != rast.shape[0]:
         raise RenderError(f"pos batch {pos.shape[0]} does not match rast batch {rast.shape[0]}")
+    if not color.is_floating_point():
+        raise RenderError(f"color must be a floating-point tensor, got {color.dtype}")
+    if topology_hash is not None and not isinstance(topology_hash, TopologyHash):
+        raise RenderError("topology_hash must come from radmesh.render.topology_hash(tri)")
+    which = resolve_backend(backend, color.device)
+    if which == "nvdiffrast":
+        if topology_hash is None:
+            topology_hash = build_topology_hash(check_tri(tri, pos.shape[1]))
+        else:
+            topology_hash.check(tri)
+        tri_t = device_tri(tri, pos.shape[1], color.device, topology_hash)
+        color = color.float()
+        if tri_t.shape[0] == 0:  # nvdiffrast asserts on an empty triangle tensor; nothing to blend
+            return color + pos.sum() * 0.0 if pos.requires_grad else color.clone()
+        return nvdiffrast_module().antialias(color.contiguous(), rast.float().contiguous(), pos.contiguous(),
+                                             tri_t, topology_hash=topology_hash.nvdiffrast_hash(tri_t),
+                                             pos_gradient_boost=pos_gradient_boost)
     tri_np = check_tri(tri, pos.shape[1])
     if topology_hash is None:
         topology_hash = build_topology_hash(tri_np)
-    elif not isinstance(topology_hash, TopologyHash):
-        raise RenderError("topology_hash must come from radmesh.render.topology_hash(tri)")
     else:
         topology_hash.check(tri_np)
-    which = resolve_backend(backend, color.device)
-    if which == "nvdiffrast":
-        import nvdiffrast.torch as dr
-        tri_t = torch.as_tensor(tri_np, device=color.device)
-        return dr.antialias(color.contiguous(), rast, pos.contiguous(), tri_t,
-                            topology_hash=topology_hash.nvdiffrast_hash(tri_t),
-                            pos_gradient_boost=pos_gradient_boost)
     device = color.device
     rast_np = np.ascontiguousarray(rast.detach().cpu().numpy(), dtype=np.float32)
     out = AntialiasCPU.apply(color.float().cpu(), pos.cpu(), rast_np, tri_np,

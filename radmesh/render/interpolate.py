@@ -5,8 +5,9 @@ from __future__ import annotations
 import torch
 
 from radmesh.errors import RenderError
-from radmesh.render._validate import check_rast, check_tri
-from radmesh.render.backend import resolve_backend
+from radmesh.render._validate import check_rast, check_tri, device_tri
+from radmesh.render.backend import nvdiffrast_module, resolve_backend
+from radmesh.render.topology import TopologyHash
 
 
 def interpolate_pixels(attr: torch.Tensor, uv: torch.Tensor, face: torch.Tensor,
@@ -34,16 +35,19 @@ def interpolate_pixels(attr: torch.Tensor, uv: torch.Tensor, face: torch.Tensor,
 
 
 def interpolate(attr: torch.Tensor, rast: torch.Tensor, tri, rast_db: torch.Tensor | None = None,
-                diff_attrs=None, *, backend: str = "auto"):
+                diff_attrs=None, *, backend: str = "auto", topology_hash: TopologyHash | None = None):
     """Interpolate vertex attributes at every covered pixel, nvdiffrast-style.
 
     Args:
-        attr: (V,C) or (B,V,C) float32 (a leading 1 broadcasts over views).
+        attr: (V,C) or (B,V,C) floating attributes (a leading 1 broadcasts over views); they are
+            interpolated in float32 on both backends, as nvdiffrast requires.
         rast: (B,H,W,4) output of :func:`rasterize`.
         tri: (F,3) triangles.
         rast_db: (B,H,W,4) pixel derivatives from :func:`rasterize`; needed for ``diff_attrs``.
         diff_attrs: ``"all"`` or a list of attribute channels whose image-space derivatives are
             wanted.
+        topology_hash: optional :func:`topology_hash` of ``tri`` (nvdiffrast: its cached device
+            triangles are used).
 
     Returns:
         ``out`` (B,H,W,C) = ``u·A[t0] + v·A[t1] + (1-u-v)·A[t2]``, 0 on background; gradients
@@ -62,13 +66,24 @@ def interpolate(attr: torch.Tensor, rast: torch.Tensor, tri, rast_db: torch.Tens
         raise RenderError(f"attr batch {attr.shape[0]} does not match rast batch {rast.shape[0]}")
     if diff_attrs is not None and rast_db is None:
         raise RenderError("diff_attrs needs rast_db (the second output of rasterize)")
+    if not attr.is_floating_point():
+        raise RenderError(f"attr must be a floating-point tensor, got {attr.dtype}")
+    attr = attr.float()
     which = resolve_backend(backend, rast.device)
     if which == "nvdiffrast":
-        import nvdiffrast.torch as dr
-        tri_t = torch.as_tensor(check_tri(tri, attr.shape[-2]), device=rast.device)
+        tri_t = device_tri(tri, attr.shape[-2], rast.device, topology_hash)
+        B, H, W, _ = rast.shape
+        if tri_t.shape[0] == 0:  # nvdiffrast asserts on an empty triangle tensor; no pixel is covered
+            n_da = 0 if diff_attrs is None else 2 * (attr.shape[-1] if diff_attrs == "all" else len(diff_attrs))
+            out = attr.new_zeros(B, H, W, attr.shape[-1])
+            if attr.requires_grad or rast.requires_grad:
+                out = out + (attr.sum() + rast.sum()) * 0.0
+            return out, attr.new_zeros(B, H, W, n_da)
+        dr = nvdiffrast_module()
+        rast = rast.float().contiguous()
         if diff_attrs is None:
             return dr.interpolate(attr.contiguous(), rast, tri_t)
-        return dr.interpolate(attr.contiguous(), rast, tri_t, rast_db=rast_db,
+        return dr.interpolate(attr.contiguous(), rast, tri_t, rast_db=rast_db.float().contiguous(),
                               diff_attrs=diff_attrs)
     B, H, W, _ = rast.shape
     C = attr.shape[-1]

@@ -8,8 +8,9 @@ import torch
 from radmesh.errors import RenderError
 from radmesh.render import _kernels as K
 from radmesh.render._workspace import scratch
-from radmesh.render._validate import check_pos, check_resolution, check_tri
-from radmesh.render.backend import nvdiffrast_context, resolve_backend
+from radmesh.render._validate import check_pos, check_resolution, check_tri, device_tri
+from radmesh.render.backend import nvdiffrast_context, nvdiffrast_module, resolve_backend
+from radmesh.render.topology import TopologyHash
 
 
 def visibility_cpu(pos: np.ndarray, tri: np.ndarray, H: int, W: int, *,
@@ -59,8 +60,18 @@ class RasterizeCPU(torch.autograd.Function):
         return torch.from_numpy(grad_pos).to(torch.float32), None, None, None, None
 
 
+def _empty_rast(pos: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the CPU path returns for no triangles: all-zero rast and rast_db, rast still in the
+    graph of ``pos`` (its gradient is zero, not missing)."""
+    B = pos.shape[0]
+    rast = pos.new_zeros(B, H, W, 4)
+    if pos.requires_grad:
+        rast = rast + pos.sum() * 0.0
+    return rast, pos.new_zeros(B, H, W, 4)
+
+
 def rasterize(pos: torch.Tensor, tri, resolution=(512, 512), *, backend: str = "auto",
-              grad_db: bool = True):
+              grad_db: bool = True, topology_hash: TopologyHash | None = None):
     """Rasterize triangles, nvdiffrast-style.
 
     Args:
@@ -69,6 +80,8 @@ def rasterize(pos: torch.Tensor, tri, resolution=(512, 512), *, backend: str = "
         resolution: (H, W) or an int.
         backend: ``"auto"`` | ``"cpu"`` | ``"nvdiffrast"`` (see :mod:`radmesh.render.backend`).
         grad_db: nvdiffrast only: whether gradients flow through ``rast_db``.
+        topology_hash: optional :func:`topology_hash` of ``tri``; on the nvdiffrast backend its
+            cached int32 device copy of the triangles is used (checked and uploaded once).
 
     Returns:
         ``rast`` (B,H,W,4) float32 = (u, v, z/w, triangle_id + 1), all zeros on background, row 0
@@ -89,10 +102,11 @@ def rasterize(pos: torch.Tensor, tri, resolution=(512, 512), *, backend: str = "
     H, W = check_resolution(resolution)
     which = resolve_backend(backend, pos.device)
     if which == "nvdiffrast":
-        import nvdiffrast.torch as dr
-        tri_t = torch.as_tensor(check_tri(tri, pos.shape[1]), device=pos.device)
-        return dr.rasterize(nvdiffrast_context(pos.device), pos.contiguous(), tri_t, (H, W),
-                            grad_db=grad_db)
+        tri_t = device_tri(tri, pos.shape[1], pos.device, topology_hash)
+        if tri_t.shape[0] == 0:  # nvdiffrast asserts on an empty triangle tensor
+            return _empty_rast(pos, H, W)
+        return nvdiffrast_module().rasterize(nvdiffrast_context(pos.device), pos.contiguous(), tri_t,
+                                             (H, W), grad_db=grad_db)
     tri_np = check_tri(tri, pos.shape[1])
     if tri_np.shape[0] >= 2 ** 24:
         raise RenderError(f"{tri_np.shape[0]} triangles: the CPU backend stores triangle ids as "

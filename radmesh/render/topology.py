@@ -9,6 +9,7 @@ different triangles, so a stale hash after a remesh cannot be used silently.
 from __future__ import annotations
 
 import hashlib
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,21 +58,62 @@ class TopologyHash:
             boundary or non-manifold edge (always treated as a silhouette candidate).
         fingerprint: :func:`tri_fingerprint` of the triangles it was built from.
         num_faces: F.
+        triangles: (F,3) int32 read-only copy of those triangles.
+        max_index: largest vertex index in them (-1 when F = 0).
+
+    On a GPU the hash also keeps the int32 device copy of the triangles
+    (:meth:`device_triangles`) and remembers device tensors it has verified, so a render with
+    the same triangles every epoch checks and uploads them once, not on every call.
     """
 
     opposite: np.ndarray
     fingerprint: str
     num_faces: int
+    triangles: np.ndarray | None = None
+    max_index: int = -1
     _nvdiffrast: dict = field(default_factory=dict, repr=False)
+    _device: dict = field(default_factory=dict, repr=False)
+    _verified: list = field(default_factory=list, repr=False)
+
+    def matches(self, tri) -> bool:
+        """Whether ``tri`` (numpy or tensor) holds exactly the triangles of this hash.
+
+        The hash's own arrays and device tensors it verified earlier (unchanged since: same object,
+        same autograd version counter) are recognised without reading them; a host array is
+        fingerprinted on the host; an unknown device tensor is read back once and remembered.
+        """
+        if tri is self.triangles or any(tri is t for t in self._device.values()):
+            return True
+        if isinstance(tri, torch.Tensor):
+            for ref, version in self._verified:
+                if ref() is tri and tri._version == version:
+                    return True
+            if tri.device.type == "meta":
+                return False
+            ok = tri_fingerprint(tri) == self.fingerprint
+            if ok:
+                self._verified = [(r, v) for r, v in self._verified if r() is not None]
+                self._verified.append((weakref.ref(tri), tri._version))
+            return ok
+        return tri_fingerprint(tri) == self.fingerprint
 
     def check(self, tri) -> None:
         """Raise :class:`RenderError` unless this hash was built from exactly ``tri``."""
-        fp = tri_fingerprint(tri)
-        if fp != self.fingerprint:
+        if not self.matches(tri):
+            fp = "a meta tensor" if isinstance(tri, torch.Tensor) and tri.device.type == "meta" \
+                else tri_fingerprint(tri)
             raise RenderError(
                 "stale topology hash: it was built for a different triangle array "
                 f"({self.num_faces} faces, {self.fingerprint}) than the one passed "
                 f"({fp}); rebuild it with radmesh.render.topology_hash(tri) after every remesh")
+
+    def device_triangles(self, device: torch.device) -> torch.Tensor:
+        """The triangles as a contiguous int32 (F,3) tensor on ``device``, uploaded once per device."""
+        key = str(device)
+        if key not in self._device:
+            tri = self.triangles if self.triangles is not None else np.zeros((0, 3), np.int32)
+            self._device[key] = torch.as_tensor(np.array(tri, dtype=np.int32), device=device)
+        return self._device[key]
 
     def nvdiffrast_hash(self, tri_cuda: torch.Tensor):
         """nvdiffrast's own topology hash for the same triangles on ``tri_cuda``'s device."""
@@ -116,4 +158,7 @@ def topology_hash(tri) -> TopologyHash:
         f1, k1 = e1 % F, e1 // F
         flat[f0 * 3 + k0] = third[e1]
         flat[f1 * 3 + k1] = third[e0]
-    return TopologyHash(opposite=opp, fingerprint=tri_fingerprint(t), num_faces=F)
+    tri_ro = t.copy()
+    tri_ro.flags.writeable = False
+    return TopologyHash(opposite=opp, fingerprint=tri_fingerprint(t), num_faces=F, triangles=tri_ro,
+                        max_index=int(t.max()) if F else -1)
