@@ -168,3 +168,21 @@ def test_selection_mask_is_the_one_check():
     assert selection_mask(np.zeros(3, bool), 3).tolist() == [False] * 3
     a = np.ones(3, bool)
     assert selection_mask(a, 3) is not a  # a copy
+
+
+def test_cli_reads_the_selection_through_the_weld_map_and_says_so_once(split, tmp_path, capsys):
+    import argparse
+
+    from radmesh import cli
+
+    p, mesh, V, owner, intended = split
+    txt = _write_idx(tmp_path, owner, intended)
+    ap = argparse.ArgumentParser()
+    cli._run_parser(ap.add_subparsers(dest="cmd"))
+    a = ap.parse_args(["run", str(p), "--select", str(txt), "--guidance", "target", "--target", str(p),
+                       "--out", str(tmp_path / "never-written")])
+    m, sel, cfg = cli.run_inputs(a)
+    assert int(sel.sum()) == 26 and _selected_points(m, sel) == {tuple(x) for x in V[intended]}
+    err = capsys.readouterr().err
+    assert err.count("welded 3198 duplicate vertices") == 1
+    assert "the file's 3840 vertices are 642 here" in err

@@ -11,7 +11,8 @@ def unselected_drift(reference_vertices, reference_selection, vertices, selectio
     """Drift of the unselected rows between two states of a run.
 
     The unselected vertices (rows where the selection is False), taken in order, must be the same
-    points in both states. Returns ``drift_max`` / ``drift_mean`` (Euclidean, scene units),
+    points in both states. Returns ``drift_max`` / ``drift_mean`` (Euclidean, in the units of the
+    vertices given: ``eval`` compares a final export with the input in the user's units),
     ``drift_exact`` (bit-identical coordinates) and ``unselected`` (the row count compared).
     Raises ``SelectionError`` if the two states have different numbers of unselected vertices.
 
