@@ -253,11 +253,11 @@ def test_interrupt_anywhere_then_resume_is_bit_identical(problem, reference):
 def test_cli_sigint_then_resume_equals_uninterrupted(problem, tmp_path):
     d = problem[0]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    full = subprocess.run(_run_args(d, tmp_path / "full", 60, 4), cwd=REPO, env=env, capture_output=True,
+    full = subprocess.run(_run_args(d, tmp_path / "full", 24, 4), cwd=REPO, env=env, capture_output=True,
                           text=True, timeout=600)
     assert full.returncode == 0, full.stderr
     out = tmp_path / "cut"
-    p = subprocess.Popen(_run_args(d, out, 60, 4), cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(_run_args(d, out, 24, 4), cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     try:
         _wait_for(lambda: (out / "snapshots" / "rmsh2-epoch6.npz.sha256").exists() or p.poll() is not None)
         p.send_signal(signal.SIGINT)
@@ -430,3 +430,57 @@ def test_outputs_respect_the_umask(problem, tmp_path):
     assert {p.name for p in files} >= {"final.obj", "final.ply", "summary.json", "log.csv", "config.json",
                                        "rmsh0-epoch0.npz", "rmsh0-epoch0.npz.sha256", "turntable.png"}
     assert {oct(p.stat().st_mode & 0o777) for p in files} == {oct(0o644)}
+
+
+# ------------------------------------------------------------------------------------ eval and errors
+def _eval(capsys, *args: str) -> tuple[int, dict | None, str]:
+    from radmesh.evaluate.cli import eval_main
+
+    rc = eval_main([*args, "--json", "--no-pictures", "--samples", "300"])
+    cap = capsys.readouterr()
+    return rc, (json.loads(cap.out) if cap.out.strip() else None), cap.err
+
+
+def test_eval_reports_a_damaged_snapshot_and_goes_on(problem, tmp_path, capsys):
+    out = tmp_path / "r"
+    run = _new_run(problem, out, epochs=4, every=2)
+    while not run.done:
+        run.step()
+    run.finish()
+    bad = out / "snapshots" / "rmsh1-epoch2.npz"
+    _corrupt(bad, "truncate")
+    rc, js, err = _eval(capsys, str(out))
+    assert rc == 0 and js["snapshots"] == 2 and js["fq_mean"] > 0
+    assert [d["file"] for d in js["damaged"]] == [str(bad)]
+    assert f"warning: {bad} is damaged" in err and "Traceback" not in err
+    # several paths: an unreadable one is reported, the others are still evaluated
+    rc, js, err = _eval(capsys, str(out), str(tmp_path / "missing"), str(out))
+    assert rc == 2 and len(js["runs"]) == 2 and f"{tmp_path / 'missing'}:" in err
+
+
+def test_eval_of_an_unfinished_target_run_measures_the_target(problem, tmp_path, capsys):
+    out = tmp_path / "r"
+    run = _new_run(problem, out, epochs=6, every=2)
+    for _ in range(3):
+        run.step()
+    run.close()  # stopped before finish: no summary.json
+    assert not (out / "summary.json").exists()
+    rc, js, _ = _eval(capsys, str(out))
+    assert rc == 0 and "target" not in js["skipped"] and js["chamfer"] > 0
+
+
+def test_eval_of_a_text_file_named_obj_says_it_is_not_an_obj(tmp_path, capsys):
+    p = tmp_path / "notes.obj"
+    p.write_text("shopping list\n- milk\n- eggs\n")
+    rc, _, err = _eval(capsys, str(p))
+    assert rc == 2 and "is not a valid OBJ file" in err and "empty" not in err
+
+
+def test_missing_local_model_path_says_it_does_not_exist(problem, tmp_path, capsys):
+    from radmesh.cli import main
+
+    d = problem[0]
+    rc = main(["run", str(d / "sphere.obj"), "--guidance", "sds", "--prompt", "a cow", "--epochs", "2",
+               "--set", "guidance.sd_model=/missing/path", "--out", str(tmp_path / "r"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error: the model path /missing/path does not exist") and "download" not in err

@@ -52,6 +52,7 @@ def eval_main(argv: list[str]) -> int:
         return 2
     many = len(args.paths) > 1
     results = []
+    failed = 0
     for i, path in enumerate(args.paths):
         out = None
         if args.out:
@@ -60,12 +61,18 @@ def eval_main(argv: list[str]) -> int:
             res = evaluate(path, out_dir=out, prompt=args.prompt, clip_model=args.clip_model, vqa=args.vqa,
                            pictures=not args.no_pictures, samples=args.samples, device=args.device,
                            renderer=args.renderer)
-        except RadmeshError as e:
+        except RadmeshError as e:  # reported; the other paths are still evaluated
             print(f"radmesh eval: {path}: {e}", file=sys.stderr)
-            return 2
+            failed += 1
+            continue
+        for d in res.get("damaged", []):
+            print(f"radmesh eval: warning: {d['file']} is damaged ({d['reason']}); evaluated without it",
+                  file=sys.stderr)
         results.append(res)
         if not args.json:
             print(_text(res))
+    if not results:
+        return 2
     if not many:
         if args.json:
             print(json.dumps(jsonable(results[0])))
@@ -83,7 +90,7 @@ def eval_main(argv: list[str]) -> int:
         print()
         print(table["markdown"])
         print(f"table: {table['csv']}  {table['md']}")
-    return 0
+    return 2 if failed else 0
 
 
 def main() -> None:  # pragma: no cover - convenience for `python -m radmesh.evaluate.cli`

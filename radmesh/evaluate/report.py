@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from radmesh.errors import GuidanceUnavailable, MeshError, RunError, SelectionError
+from radmesh.evaluate.cameras import VQA_AZIMUTHS, VQA_ELEVATIONS
 from radmesh.evaluate.clip import ClipScorer, clip_views, load_clip
 from radmesh.evaluate.distance import surface_distance
 from radmesh.evaluate.edges import edge_length_metrics
@@ -19,7 +20,7 @@ from radmesh.evaluate.pictures import before_after, evolution_strip, plot_log, t
 from radmesh.evaluate.quality import face_quality_stats
 from radmesh.evaluate.rundir import RunRecord, find_target_length, is_run_dir, load_run_dir, read_mesh
 from radmesh.evaluate.topology import topology_metrics
-from radmesh.evaluate.vqa import load_vqa
+from radmesh.evaluate.vqa import load_vqa, vqa_views
 
 #: Tolerance (relative to the mesh size) under which a drift of the final export, which went through
 #: a float unit conversion, still counts as "unchanged". Snapshot drift is checked bit for bit.
@@ -66,7 +67,6 @@ def _text_metrics(res: dict, V, F, prompt, *, clip_model, clip_scorer, vqa: bool
     if not prompt:
         skipped["clip"] = skipped["vqa"] = "no text prompt (target-guided run, or pass --prompt TEXT)"
         return
-    views = None
     try:
         scorer = clip_scorer if clip_scorer is not None else load_clip(clip_model, device=device)
         views = clip_views(V, F, resolution=max(224, int(scorer.image_size)), renderer=renderer)
@@ -82,8 +82,8 @@ def _text_metrics(res: dict, V, F, prompt, *, clip_model, clip_scorer, vqa: bool
         return
     try:
         vs = load_vqa(device=device)
-        views = clip_views(V, F, renderer=renderer) if views is None else views
-        res["vqa"] = vs.score(views, prompt)
+        res["vqa"] = vs.score(vqa_views(V, F, renderer=renderer), prompt)
+        res["vqa"]["views"] = len(VQA_ELEVATIONS) * len(VQA_AZIMUTHS)
         res["vqa_score"] = res["vqa"]["vqa_score"]
     except GuidanceUnavailable as e:
         skipped["vqa"] = str(e)
@@ -118,7 +118,7 @@ def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=No
     rec = load_run_dir(path)
     out = Path(out_dir) if out_dir is not None else rec.path / "eval"
     s = rec.summary
-    prompt = prompt if prompt is not None else (s.get("prompt") or None)
+    prompt = prompt if prompt is not None else (rec.guidance_field("prompt") or None)
     target_len = find_target_length(s, rec.config, rec)
     if rec.final is not None:
         Vf, final_frame = _final_in_run_frame(rec)
@@ -132,7 +132,8 @@ def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=No
     res: dict = {"kind": "run", "path": str(rec.path), "name": rec.path.name, "prompt": prompt,
                  "guidance": s.get("guidance") or s.get("guidance_kind"), "epochs": s.get("epochs"),
                  "seconds": s.get("seconds"), "local": rec.local, "final_frame": final_frame,
-                 "snapshots": len(rec.snapshots), "skipped": {}}
+                 "snapshots": len(rec.snapshots), "skipped": {},
+                 "damaged": [{"file": str(f), "reason": why} for f, why in rec.damaged]}
     res.update(_mesh_metrics(Vf, Ff, target_length=target_len, selection=sel_f if rec.local else None))
 
     # Locality.
@@ -183,7 +184,7 @@ def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=No
 
     # Target distance.
     res["chamfer"] = res["hausdorff"] = None
-    tpath = s.get("target") or s.get("target_path")
+    tpath = rec.guidance_field("target") or s.get("target_path")
     if tpath:
         tp = Path(tpath)
         if not tp.is_absolute() and not tp.exists():

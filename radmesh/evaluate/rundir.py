@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import csv
 import json
-import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from radmesh.errors import MeshError, RunError
 from radmesh.mesh import Normalization
+from radmesh.run.schema import CHECKSUM_SUFFIX, FINAL_MESHES, SNAPSHOT_DIR, read_npz, snapshot_files
 from radmesh.run.types import Snapshot, load_snapshot
 
-_SNAP = re.compile(r"rmsh(\d+)-epoch(\d+)\.npz$")
 _SEL_NAMES = ("selection", "vsel", "selected", "deformed_vsel", "radmesh_selection")
 
 
@@ -53,6 +52,10 @@ def read_mesh(path: str | Path) -> MeshData:
         raise MeshError(f"cannot read mesh {p}: {e}") from None
     V = np.asarray(m.vertices, np.float64)
     F = np.asarray(m.faces, np.int64)
+    if len(V) == 0 and p.stat().st_size > 0:
+        fmt = p.suffix.lstrip(".").upper() or "mesh"
+        what = " (no 'v x y z' vertex lines)" if fmt == "OBJ" else ""
+        raise MeshError(f"{p} is not a valid {fmt} file{what}: nothing in it reads as a mesh")
     if len(V) == 0 or len(F) == 0:
         raise MeshError(f"mesh {p} is empty ({len(V)} vertices, {len(F)} faces)")
     sel = None
@@ -96,7 +99,8 @@ class RunRecord:
     inflation) from snapshot 0; ``final`` is ``final.ply`` (or ``final.obj``); ``frame`` maps the
     run's normalized frame to user units (``frame.inverse``) when the snapshots record it;
     ``user_vertices`` are the input's vertices in the user's units exactly as loaded (snapshot 0's
-    ``radmesh_user_verts``; None for runs that did not record them).
+    ``radmesh_user_verts``; None for runs that did not record them); ``damaged`` lists the files
+    left out because they are damaged, as (path, reason).
     """
 
     path: Path
@@ -112,6 +116,15 @@ class RunRecord:
     avglen: float | None = None
     avglen_post_init: float | None = None
     user_vertices: np.ndarray | None = None
+    damaged: list[tuple[Path, str]] = field(default_factory=list)
+
+    def guidance_field(self, name: str):
+        """``summary[name]``, else the config's ``guidance.<name>`` (an unfinished run has no
+        summary), else None."""
+        v = self.summary.get(name)
+        if v is None:
+            v = (self.config.get("guidance") or {}).get(name)
+        return v
 
     @property
     def local(self) -> bool:
@@ -141,44 +154,48 @@ def load_run_dir(path: str | Path) -> RunRecord:
     if not p.is_dir():
         raise RunError(f"{p} is not a run directory")
     snaps = []
-    sd = p / "snapshots"
-    if sd.is_dir():
-        for f in sd.glob("rmsh*-epoch*.npz"):
-            m = _SNAP.search(f.name)
-            s = load_snapshot(f)
-            if s.index < 0 and m:
-                s.index = int(m.group(1))
-            if m and s.epoch == 0 and int(m.group(2)) != 0:
-                s.epoch = int(m.group(2))
-            snaps.append(s)
+    damaged: list[tuple[Path, str]] = [(f, "set aside as damaged by an earlier resume")
+                                       for f in sorted(p.glob(f"{SNAPSHOT_DIR}/*.damaged*"))
+                                       if not f.name.endswith(CHECKSUM_SUFFIX)]
+    for f in snapshot_files(p):
+        try:
+            snaps.append(load_snapshot(f))
+        except RunError as e:  # damaged: reported, and the evaluation goes on without it
+            damaged.append((f, getattr(e, "reason", str(e))))
     snaps.sort(key=lambda s: (s.index, s.epoch))
     ov = of = osel = uv = None
     frame = None
     if snaps:
-        with np.load(snaps[0].path, allow_pickle=False) as z:
-            if "original_verts" in z and "original_faces" in z:
-                ov = np.asarray(z["original_verts"], np.float64)
-                of = np.asarray(z["original_faces"], np.int64)
-                osel = np.asarray(z["original_vsel"], bool) if "original_vsel" in z else np.ones(len(ov), bool)
-            if "radmesh_normalization" in z:
-                frame = frame_from_json(str(z["radmesh_normalization"]))
-            if "radmesh_user_verts" in z:
-                uv = np.asarray(z["radmesh_user_verts"], np.float64)
-        with np.load(snaps[-1].path, allow_pickle=False) as z:
-            avg = float(z["radmesh_avglen"]) if "radmesh_avglen" in z else None
-            avg_post = float(z["radmesh_avglen_post_init"]) if "radmesh_avglen_post_init" in z else None
+        z = read_npz(snaps[0].path)
+        if "original_verts" in z and "original_faces" in z:
+            ov = np.asarray(z["original_verts"], np.float64)
+            of = np.asarray(z["original_faces"], np.int64)
+            osel = np.asarray(z["original_vsel"], bool) if "original_vsel" in z else np.ones(len(ov), bool)
+        if "radmesh_normalization" in z:
+            frame = frame_from_json(str(z["radmesh_normalization"]))
+        if "radmesh_user_verts" in z:
+            uv = np.asarray(z["radmesh_user_verts"], np.float64)
+        z = read_npz(snaps[-1].path)
+        avg = float(z["radmesh_avglen"]) if "radmesh_avglen" in z else None
+        avg_post = float(z["radmesh_avglen_post_init"]) if "radmesh_avglen_post_init" in z else None
     else:
         avg = avg_post = None
     final = None
-    for name in ("final.ply", "final.obj"):
+    for name in FINAL_MESHES:
         if (p / name).exists():
-            final = read_mesh(p / name)
-            break
+            try:
+                final = read_mesh(p / name)
+                break
+            except MeshError as e:  # e.g. a truncated export: the other format or the last snapshot
+                damaged.append((p / name, str(e)))
     if not snaps and final is None:
+        if damaged:
+            raise RunError(f"{p}: every snapshot and final mesh is damaged: "
+                           + "; ".join(f"{f.name}: {why}" for f, why in damaged))
         raise RunError(f"{p} has neither snapshots/ nor final.ply/final.obj: is it a RADmesh run directory?")
     log = read_log(p / "log.csv") if (p / "log.csv").exists() else {}
     return RunRecord(p, _json(p / "config.json"), _json(p / "summary.json"), log, snaps, ov, of, osel, final, frame,
-                     avg, avg_post, user_vertices=uv)
+                     avg, avg_post, user_vertices=uv, damaged=damaged)
 
 
 def find_target_length(summary: dict, config: dict, record: "RunRecord | None" = None) -> float | None:

@@ -209,9 +209,22 @@ def pretrained_kwargs(dtype: torch.dtype) -> dict[str, Any]:
     return kw
 
 
+def missing_local_path(repo: str) -> None:
+    """Raise ``GuidanceUnavailable`` when ``repo`` is written as a filesystem path (absolute, or
+    starting with ``./``, ``../`` or ``~``; a Hub id is ``owner/name``) and nothing is there."""
+    text = str(repo)
+    if text.startswith(("/", "./", "../", "~", "\\")) or (len(text) > 2 and text[1] == ":"):
+        p = Path(text).expanduser()
+        if not p.exists():
+            raise GuidanceUnavailable(f"the model path {text} does not exist: pass an existing local model "
+                                      "folder or a Hub model id (owner/name)")
+
+
 def load_pretrained(cls: Any, repo: str, kind: str, *, variant: str | None = "fp16", **kw: Any) -> Any:
     """``cls.from_pretrained(repo, variant=..., **kw)``; if the fp16 variant is missing from a repo
-    that is otherwise present, retry without a variant. Failures become ``GuidanceUnavailable``."""
+    that is otherwise present, retry without a variant. Failures become ``GuidanceUnavailable``;
+    a ``repo`` written as a path (``/…``, ``./…``, ``~/…``) that does not exist says so."""
+    missing_local_path(repo)
     try:
         try:
             return cls.from_pretrained(repo, variant=variant, **kw)
