@@ -9,6 +9,7 @@ built-in configs of the same family (printed with their parameter counts next to
     python bench/guidance_cuda_bench.py                 # CUDA, fp16, 8 views at 512², stage II on
     python bench/guidance_cuda_bench.py --tiny          # CPU smoke test of the same code path
     python bench/guidance_cuda_bench.py --count-only    # parameter counts only (meta device, no memory)
+    python bench/guidance_cuda_bench.py --offload model # UNets offloaded with radmesh's accelerate hook ring
 
 Prints a table: per-part median/min seconds over --repeats steps after --warmup, and peak memory.
 Reference: the paper's whole epoch is about 2.0 s on an L40S; the goal is <= 1.0 s per epoch on an H100.
@@ -29,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from radmesh.guidance import hub  # noqa: E402
 from radmesh.guidance.csd import CSDConfig, CSDGuidance  # noqa: E402
+from radmesh.guidance.offload import offload_models  # noqa: E402
 from radmesh.guidance.tiny import _if_scheduler, tiny_if_unet  # noqa: E402
 
 _SIMPLE = dict(addition_embed_type="text", encoder_hid_dim=4096, encoder_hid_dim_type="text_proj",
@@ -70,8 +72,8 @@ def build_unet(cfg: dict, device: torch.device, dtype: torch.dtype):
     old = torch.get_default_dtype()
     torch.set_default_dtype(dtype if device.type != "meta" else torch.float32)
     try:
-        with torch.device(device):
-            unet = UNet2DConditionModel(**cfg)
+        with torch.device(device):  # from_config: a cached config.json carries keys the constructor lacks
+            unet = UNet2DConditionModel.from_config(cfg)
     finally:
         torch.set_default_dtype(old)
     if device.type != "meta" and unet.dtype != dtype:
@@ -81,6 +83,13 @@ def build_unet(cfg: dict, device: torch.device, dtype: torch.dtype):
 
 def n_params(m) -> int:
     return sum(p.numel() for p in m.parameters())
+
+
+def n_params_any(m) -> int:
+    """Parameter count, also of a module whose weights sequential offload keeps outside it."""
+    hook = getattr(m, "_hf_hook", None)
+    n = n_params(m)
+    return n if n or hook is None else sum(t.numel() for t in getattr(hook, "weights_map", {}).values())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default=None)
     ap.add_argument("--dtype", default=None, help="fp16 (CUDA default), bf16, fp32 (CPU default)")
     ap.add_argument("--compile", action="store_true", help="torch.compile the UNets")
+    ap.add_argument("--offload", choices=("none", "model", "sequential"), default="none",
+                    help="offload the UNets as cpu_offload=True ('model') or 'sequential' does")
     ap.add_argument("--config-dir", default=None)
     ap.add_argument("--json", default=None, help="also write the results to this JSON file")
     a = ap.parse_args(argv)
@@ -124,13 +135,21 @@ def main(argv: list[str] | None = None) -> int:
         text_dim = int(c1.get("encoder_hid_dim") or text_dim)
         u1, u2 = build_unet(c1, dev, dtype), build_unet(c2, dev, dtype)
         sources = (s1, s2)
+    if a.compile and a.offload != "none":
+        ap.error("--compile and --offload cannot be combined (the guidance refuses torch_compile with cpu_offload)")
     if a.compile:
         u1, u2 = torch.compile(u1), torch.compile(u2)
     emb = (torch.randn(1, 77, text_dim), torch.randn(1, 77, text_dim))
     use2 = a.stage2_weight > 0
+    offload = None
+    if a.offload != "none":  # built on the device (fast random init), then handed to the hooks on the host
+        u1, u2 = u1.to("cpu"), u2.to("cpu")
+        if dev.type == "cuda":
+            torch.cuda.empty_cache()
+        offload = offload_models([u1, u2] if use2 else [u1], a.offload, dev)
     guid = CSDGuidance(stage1_unet=u1, stage1_scheduler=_if_scheduler(1.5),
                        stage2_unet=u2 if use2 else None, stage2_scheduler=_if_scheduler(1.0) if use2 else None,
-                       text_embeddings=emb, seed=0, device=dev, dtype=dtype,
+                       text_embeddings=emb, seed=0, device=dev, dtype=dtype, offload=offload,
                        config=CSDConfig(stage2_schedule=repr(float(a.stage2_weight)), resize_to=a.resize_to,
                                         stage2_size=(64 if a.tiny else 256)))
     if dev.type == "cuda":
@@ -168,11 +187,12 @@ def main(argv: list[str] | None = None) -> int:
 
     name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu"
     print(f"device: {name}, dtype {str(dtype).replace('torch.', '')}, {views} views at {res}² -> {a.resize_to}², "
-          f"stage II {'on (w=%g)' % a.stage2_weight if use2 else 'off'}, compile={a.compile}")
-    print(f"stage I : {n_params(u1) / 1e9:.3f}B params from {sources[0]}")
-    print(f"stage II: {n_params(u2) / 1e9:.3f}B params from {sources[1]}")
+          f"stage II {'on (w=%g)' % a.stage2_weight if use2 else 'off'}, compile={a.compile}, offload={a.offload}")
+    print(f"stage I : {n_params_any(u1) / 1e9:.3f}B params from {sources[0]}")
+    print(f"stage II: {n_params_any(u2) / 1e9:.3f}B params from {sources[1]}")
     print(f"{'part':22} {'median s':>9} {'min s':>9}")
-    result = {"device": name, "dtype": str(dtype), "views": views, "resolution": res, "stage2": use2}
+    result = {"device": name, "dtype": str(dtype), "views": views, "resolution": res, "stage2": use2,
+              "offload": a.offload, "params": [n_params_any(u1), n_params_any(u2)]}
     for k, v in rows.items():
         print(f"{k:22} {statistics.median(v):9.4f} {min(v):9.4f}")
         result[k] = {"median": statistics.median(v), "min": min(v)}
