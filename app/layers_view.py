@@ -10,7 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from app.scene import CMAPS, CORR, LAYER_SELECTION, LAYER_TEXTURE, MESH, RANGES, SELECTED_RGB, UNSELECTED_RGB
+from app.scene import (CMAPS, CORR, EDITED_RGB, LAYER_SELECTION, LAYER_TEXTURE, MESH, RANGES, SELECTED_RGB,
+                       UNSELECTED_RGB)
 from radmesh.errors import RadmeshError
 from radmesh.run.layers import FACE_LAYERS as _FACE_LAYERS
 
@@ -153,8 +154,8 @@ class LayersView:
             return False
         self.uv, self.texture, self.uv_kept, self.unwrapped = t.corner_uvs, t.texture, t.kept, True
         self.show_layer(LAYER_TEXTURE)
-        self.status = (f"unwrapped {t.report.faces} faces into {t.report.charts} charts "
-                       f"(atlas region {t.report.rect[3]}x{t.report.rect[2]} texels)")
+        self.note(f"unwrapped {t.report.faces} faces into {t.report.charts} charts "
+                  f"(atlas region {t.report.rect[3]}x{t.report.rect[2]} texels)")
         return True
 
     def export_textured(self) -> Path | None:
@@ -166,7 +167,7 @@ class LayersView:
         except (RadmeshError, OSError) as e:
             self.error(f"textured export failed: {e}")
             return None
-        self.status = f"exported {obj} (+ .mtl, {png.name})"
+        self.note(f"exported {obj} (+ .mtl, {png.name})")
         return obj
 
     def _refresh_selection(self) -> None:
@@ -175,5 +176,8 @@ class LayersView:
         if not ps.has_surface_mesh(MESH):
             return
         col = np.where(self.selection[:, None], SELECTED_RGB, UNSELECTED_RGB)
+        mine = self.node_selection
+        if mine is not None and len(mine) == len(col) and not mine.all():   # a local edit: tint what it deforms
+            col[mine & ~self.selection] = EDITED_RGB
         on = self.layer_shown == LAYER_SELECTION or self.layer_shown not in self.layers and self.layer_shown != LAYER_TEXTURE
         ps.get_surface_mesh(MESH).add_color_quantity("selection", col, defined_on="vertices", enabled=on)

@@ -34,10 +34,10 @@ class LiveDisplay:
             if u.info is not None:
                 self.losses.append(float(u.info.loss))
             self.epoch, self.total_epochs = u.epoch, u.total_epochs
+            self._note_update(u)
             if u.renders is not None:
                 self.renders, self._renders_dirty = u.renders, True
             if u.kind in ("stopped", "done"):
-                self.status = f"{self.worker_node} {u.kind} at epoch {u.epoch}"
                 if self.live and self.node_id == self.worker_node:
                     self.show_node(self.worker_node, -1)
                 continue
@@ -65,6 +65,22 @@ class LiveDisplay:
             self.tl_index = max(0, len(self.session.timeline(self.node_id)) - 1)
         return len(ups)
 
+    def _note_update(self, u: Any) -> None:
+        """The status line for a streamed update that is an event (not every epoch is one)."""
+        who = self.worker_node
+        if u.kind == "started":
+            sel = u.selection
+            what = ("global" if sel is None or np.asarray(sel).all()
+                    else f"{int(np.asarray(sel).sum())} selected vertices")
+            self.note(f"{who} running: epoch {u.epoch}/{u.total_epochs}, {what}")
+        elif u.kind in ("stopped", "done"):
+            self.note(f"{who} {u.kind} at epoch {u.epoch}/{u.total_epochs}"
+                      + ("" if u.kind == "done" else ": a checkpoint was saved; Continue resumes it"))
+        elif u.kind == "epoch" and u.info is not None and u.info.remeshed:
+            self.note(f"{who} remeshed at epoch {u.epoch}: {u.info.faces} faces")
+        elif u.kind == "epoch" and u.snapshot is not None:
+            self.note(f"{who}: snapshot at epoch {u.epoch}/{u.total_epochs}")
+
     @property
     def refresh_interval(self) -> float:
         """Seconds between scene updates while a run streams: at least ``mesh_refresh_s``, and
@@ -80,8 +96,11 @@ class LiveDisplay:
         if p["full"]:
             self.layers, self.original_xyz = {}, None
             self._live_uvs(p["F"], p["layers"], p["sel"])
+            if p["sel"] is not None:
+                self.node_selection = np.asarray(p["sel"], bool)
+            elif self.node_selection is not None and len(self.node_selection) != len(p["V"]):
+                self.node_selection = None
             self.set_mesh(p["V"], p["F"], np.zeros(len(p["V"]), bool))
-            self.shown_selection_of_run = p["sel"]
             self.set_layers(p["layers"], p["oxyz"])
         else:
             self.update_positions(p["V"])

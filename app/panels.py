@@ -41,6 +41,7 @@ class Panels:
             psim.TextColored((1.0, 0.35, 0.3, 1.0), e)
         if self.errors and self._button(psim, "Dismiss errors"):
             self.errors = []
+        self.panel_text["status"] = self.status
         if self.status:
             psim.TextWrapped(self.status)
         open_flag = psim.ImGuiTreeNodeFlags_DefaultOpen
@@ -114,9 +115,28 @@ class Panels:
         if self._button(psim, "Export OBJ/PLY"):
             self.export()
 
-    def _selection_panel(self, psim: Any) -> None:
+    def selection_lines(self) -> tuple[str, str]:
+        """The Selection panel's two lines: whose selection the shown mesh carries (the shown
+        edit's own, as remeshed, tinted blue), and the user's selection for the next edit (orange)."""
+        nv = len(self.V)
+        node = self.session.nodes.get(self.node_id) if self.session is not None else None
+        mine = self.node_selection
+        if node is None or node.is_root:
+            shown = "showing the original (no edit)"
+        elif mine is None or len(mine) != nv:
+            shown = f"{node.label()}: its selection is not known yet"
+        elif mine.all():
+            shown = f"{node.label()} is a global edit: it deforms all {nv} vertices"
+        else:
+            shown = f"{node.label()} deforms {int(mine.sum())} / {nv} vertices (its selection, as remeshed; blue)"
         n = int(self.selection.sum())
-        psim.Text(f"{n} / {len(self.V)} vertices selected" + ("  (none = global)" if n == 0 else ""))
+        nxt = f"next edit: {n} / {nv} vertices selected" + ("  (none = a global edit)" if n == 0 else "  (orange)")
+        return shown, nxt
+
+    def _selection_panel(self, psim: Any) -> None:
+        shown, nxt = self.panel_text["selection"] = self.selection_lines()
+        psim.TextColored((0.55, 0.72, 0.95, 1.0), shown)
+        psim.Text(nxt)
         psim.TextWrapped("Lasso: Ctrl+drag adds, Shift+drag subtracts.")
         _, self.visible_only = psim.Checkbox("visible only", self.visible_only)
         psim.SameLine()
@@ -130,25 +150,25 @@ class Panels:
             self.grow()
         psim.SameLine()
         if self._button(psim, "Invert"):
-            self.set_selection(~self.selection)
+            self.set_selection(~self.selection, "inverted")
         psim.SameLine()
         if self._button(psim, "Clear"):
-            self.set_selection(np.zeros(len(self.V), bool))
+            self.set_selection(np.zeros(len(self.V), bool), "cleared")
         psim.SameLine()
         if self._button(psim, "Select all"):
-            self.set_selection(np.ones(len(self.V), bool))
+            self.set_selection(np.ones(len(self.V), bool), "all")
         _, self.npy_text = psim.InputText(".npy", self.npy_text)
         if self._button(psim, "Save selection"):
             try:
                 p = save_selection(self.npy_text, self.selection)
-                self.status = f"saved {int(self.selection.sum())} selected vertices to {p}"
+                self.note(f"saved {int(self.selection.sum())} selected vertices to {p}")
             except (OSError, RadmeshError) as e:
                 self.error(f"cannot save selection: {e}")
         psim.SameLine()
         if self._button(psim, "Load selection"):
             try:
                 self.set_selection(load_selection(self.npy_text, len(self.V), require_nonempty=False))
-                self.status = f"loaded {self.npy_text}: {int(self.selection.sum())} vertices selected"
+                self.note(f"loaded {self.npy_text}: {int(self.selection.sum())} vertices selected")
             except RadmeshError as e:
                 self.error(str(e))
 
@@ -204,10 +224,10 @@ class Panels:
             self.start_grow()
         psim.SameLine()
         if self._button(psim, "Resume" if running and w.paused else "Pause", running):
-            w.resume() if w.paused else w.pause()
+            self.resume_run() if w.paused else self.pause_run()
         psim.SameLine()
         if self._button(psim, "Stop", running):
-            w.stop(wait=False)
+            self.stop_run()
         node = self.session.nodes.get(self.node_id) if self.session else None
         if node is not None and node.status in ("stopped", "interrupted") and not running:
             psim.SameLine()
@@ -236,13 +256,15 @@ class Panels:
             self.item_rects["snapshot"] = (psim.GetItemRectMin(), psim.GetItemRectMax())
             if ch:
                 self.show_node(self.node_id, idx)
+                self.note(f"showing {self.session.nodes[self.node_id].label()} at snapshot {self.tl_index}")
         if n:
             e = tl[min(self.tl_index, n - 1)]
             psim.Text(f"{e.name}  epoch {e.epoch}  faces {len(self.F)}")
         if self._button(psim, "New edit from here"):
             self.live = False
             self.set_selection(np.zeros(len(self.V), bool))
-            self.status = "new edit: select a region, set the prompt and press Grow"
+            self.note(f"new edit from {self.session.nodes[self.node_id].label()} at {self.tl_index}: "
+                      f"select a region, set the prompt and press Grow")
         psim.Separator()
         node = self.session.nodes[self.node_id]
         n_sib = 0 if node.is_root else len(self.session.nodes[node.parent].children)
@@ -277,6 +299,7 @@ class Panels:
         self.item_rects[f"node {nid}"] = (psim.GetItemRectMin(), psim.GetItemRectMax())
         if psim.IsItemClicked():
             self.show_node(nid, -1)
+            self.note(f"showing {node.label()}")
         if opened:
             for c in node.children:
                 self._tree_node(psim, c)

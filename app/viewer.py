@@ -56,7 +56,8 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.status = ""
         self.V = np.zeros((0, 3))
         self.F = np.zeros((0, 3), np.int64)
-        self.selection = np.zeros(0, bool)
+        self.selection = np.zeros(0, bool)         # the user's selection for the next edit
+        self.node_selection: np.ndarray | None = None   # the shown edit's own one, as remeshed
         self.node_id = "original"
         self.tl_index = 0
         self.live = True            # follow the running edit's newest state
@@ -96,6 +97,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.frame_times: list[float] = []
         self.in_screenshot = False
         self.item_rects: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {}
+        self.panel_text: dict[str, Any] = {}      # what the panels last wrote (status, selection lines)
         self.n_registrations = 0
         self.n_updates = 0
         self._want_mouse = False
@@ -158,7 +160,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.compare_marks = []
         self.mesh_path_text = str(path)
         self.show_node("original", 0)
-        self.status = f"opened {path} ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)"
+        self.note(f"opened {path} ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)")
         self._home = True
         return True
 
@@ -173,12 +175,18 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.compare_marks = []
         self.session_text = str(directory)
         self.show_node(s.current, -1)
-        self.status = f"opened session {directory} ({len(s.nodes)} nodes)"
+        self.note(f"opened session {directory} ({len(s.nodes)} nodes)")
         return True
 
+    def note(self, msg: str) -> None:
+        """Show ``msg`` on the status line: it always reads the latest event."""
+        self.status = msg
+
     def error(self, msg: str) -> None:
+        """Show an error (red, until dismissed); the status line reads it too, as the latest event."""
         self.errors.append(msg)
         self.errors = self.errors[-5:]
+        self.status = f"error: {msg.splitlines()[0] if msg else msg}"
 
     def _load_guidance_list(self) -> None:
         try:
@@ -223,8 +231,8 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.layers, self.original_xyz = {}, None
         self._pending = None
         self._set_entry_uvs(node_id, index, len(g.faces))
+        self.node_selection = None if self.session.nodes[node_id].is_root else np.asarray(g.selection, bool)
         self.set_mesh(g.vertices, g.faces, np.zeros(len(g.vertices), bool))
-        self.shown_selection_of_run = g.selection
         self.set_layers(g.layers, g.original_xyz)
 
     def set_mesh(self, V: np.ndarray, F: np.ndarray, selection: np.ndarray | None = None) -> None:
@@ -255,8 +263,12 @@ class Viewer(Panels, LayersView, LiveDisplay):
 
     # ------------------------------------------------------------------------------ texture
 
-    def set_selection(self, mask: np.ndarray) -> None:
+    def set_selection(self, mask: np.ndarray, event: str | None = None) -> None:
+        """Set the next edit's selection; ``event`` (e.g. "cleared") goes to the status line with
+        the count."""
         self.selection = np.asarray(mask, bool).copy()
+        if event:
+            self.note(f"selection {event}: {int(self.selection.sum())} / {len(self.selection)} vertices")
         if self.layer_shown != LAYER_SELECTION:       # editing the selection: show it
             self.layer_idx = 0
             self.fq_threshold_on = False
@@ -270,7 +282,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
         hit = lasso_select(self.V, self.F, polygon, cam, visible_only=self.visible_only)
         sel = self.selection | hit if mode == "add" else self.selection & ~hit
         self.set_selection(sel)
-        self.status = f"lasso {mode}: {int(hit.sum())} vertices; {int(sel.sum())} selected"
+        self.note(f"lasso {mode}: {int(hit.sum())} vertices; {int(sel.sum())} selected")
         return int(hit.sum())
 
     def pick_seed(self, xy: tuple[float, float]) -> int | None:
@@ -288,7 +300,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
             return None
         self.seed = idx
         self.set_selection(self.selection | (np.arange(len(self.V)) == idx))
-        self.status = f"seed vertex {idx}"
+        self.note(f"seed vertex {idx}")
         return idx
 
     def grow(self) -> None:
@@ -303,7 +315,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
         else:
             scale = float(np.ptp(self.V, axis=0).max())
             sel = grow_geodesic(self.V, self.F, seeds, self.grow_radius * scale)
-        self.set_selection(sel)
+        self.set_selection(sel, "grown")
 
     # ------------------------------------------------------------------------------ compare
     def compare_nodes(self, node_ids: list[str]) -> bool:
@@ -330,7 +342,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
                 ps.get_surface_mesh(name).set_enabled(False)
         cam = CameraView.from_polyscope()
         ps.look_at(*framing_camera(self.compare.lo, self.compare.hi, cam.fov_deg, cam.aspect))
-        self.status = "comparing " + ", ".join(r.node_id for r in rows)
+        self.note("comparing " + ", ".join(r.node_id for r in rows))
         return True
 
     def compare_siblings(self, node_id: str | None = None) -> bool:
@@ -413,7 +425,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.worker_norm = None
         self.node_id, self.tl_index, self.live = node.id, 0, True
         self.losses, self.epoch, self.total_epochs = [], 0, int(self.epochs)
-        self.status = f"starting {node.label()}"
+        self.note(f"starting {node.label()}")
         return True
 
     def resume_node(self) -> bool:
@@ -427,7 +439,25 @@ class Viewer(Panels, LayersView, LiveDisplay):
             self.error(f"{type(e).__name__}: {e}")
             return False
         self.worker_node, self.worker_norm, self.live = self.node_id, None, True
+        self.note(f"continuing {self.session.nodes[self.node_id].label()}")
         return True
+
+    def pause_run(self) -> None:
+        """Pause the running edit after its current epoch."""
+        if self.worker is not None and self.worker.alive and not self.worker.paused:
+            self.worker.pause()
+            self.note(f"{self.worker_node} paused at epoch {self.epoch}/{self.total_epochs}")
+
+    def resume_run(self) -> None:
+        if self.worker is not None and self.worker.alive and self.worker.paused:
+            self.worker.resume()
+            self.note(f"{self.worker_node} running again from epoch {self.epoch}/{self.total_epochs}")
+
+    def stop_run(self) -> None:
+        """Ask the running edit to stop after its epoch and save a checkpoint (does not wait)."""
+        if self.worker is not None and self.worker.alive:
+            self.worker.stop(wait=False)
+            self.note(f"stopping {self.worker_node} after epoch {self.epoch}: saving a checkpoint")
 
     def _stop_worker(self) -> None:
         if self.worker is not None and self.worker.alive:
@@ -479,7 +509,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
         try:
             d = self.session.save(self.session_text.strip() or None)
             self.session_text = str(d)
-            self.status = f"session saved to {d}"
+            self.note(f"session saved to {d}")
         except RadmeshError as e:
             self.error(str(e))
 
@@ -487,7 +517,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
         assert self.session is not None
         try:
             p = self.session.export(self.node_id, self.export_text, self.tl_index)
-            self.status = f"exported {p}"
+            self.note(f"exported {p}")
         except (RadmeshError, OSError) as e:
             self.error(f"export failed: {e}")
 
