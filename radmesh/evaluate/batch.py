@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 from pathlib import Path
 
 import numpy as np
+
+from radmesh.atomic import atomic_write_text
 
 COLUMNS = ("name", "CLIP", "VQA", "FQ", "#F")
 
@@ -66,8 +67,6 @@ def batch_table(results: list[dict], out_dir) -> dict:
     paths = {}
     for name, content in (("eval_table.csv", buf.getvalue()), ("eval_table.md", text)):
         p = out / name
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(content)
-        os.replace(tmp, p)
+        atomic_write_text(p, content)
         paths[name] = str(p)
     return {"csv": paths["eval_table.csv"], "md": paths["eval_table.md"], "rows": rows, "markdown": text}

@@ -3,11 +3,11 @@ across snapshots, loss and face-count plot. Every function writes a PNG and retu
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
+from radmesh.atomic import atomic_write
 from radmesh.errors import RunError
 from radmesh.evaluate.cameras import framing, orbit_cameras
 from radmesh.evaluate.raster import GRAY, HIGHLIGHT, shade_views, tile
@@ -17,10 +17,7 @@ def _save_png(path: str | Path, img: np.ndarray) -> Path:
     from PIL import Image
 
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp.png")
-    Image.fromarray(img).save(tmp)
-    os.replace(tmp, p)
+    atomic_write(p, lambda fh: Image.fromarray(img).save(fh, format="PNG"))
     return p
 
 
@@ -125,8 +122,5 @@ def plot_log(log: dict[str, np.ndarray], path) -> Path:
             ax2.axvline(e, color="0.8", lw=0.6, zorder=0)
     fig.tight_layout()
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp.png")
-    fig.savefig(tmp, format="png")
-    os.replace(tmp, p)
+    atomic_write(p, lambda fh: fig.savefig(fh, format="png"))
     return p

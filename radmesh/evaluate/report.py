@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from radmesh.atomic import atomic_write_text
 from radmesh.errors import GuidanceUnavailable, MeshError, RunError, SelectionError
 from radmesh.evaluate.cameras import VQA_AZIMUTHS, VQA_ELEVATIONS
 from radmesh.evaluate.clip import ClipScorer, clip_views, load_clip
@@ -342,9 +343,7 @@ def write_report(res: dict, out_dir) -> dict:
     html_path = out / "report.html"
     json_path = out / "metrics.json"
     for p, text in ((md_path, "\n".join(md) + "\n"), (html_path, "\n".join(h)), (json_path, json.dumps(res, indent=1))):
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, p)
+        atomic_write_text(p, text)
     res.setdefault("files", {}).update(report_md=str(md_path), report_html=str(html_path), metrics_json=str(json_path))
     return {"report_md": str(md_path), "report_html": str(html_path), "metrics_json": str(json_path)}
 

@@ -16,6 +16,7 @@ from typing import Any, Callable
 
 import torch
 
+from radmesh.atomic import atomic_write
 from radmesh.errors import GuidanceUnavailable
 
 TEXT_EXTRA_HINT = ('the text guidances need the [text] extra: pip install "radmesh[text]" '
@@ -295,9 +296,8 @@ class EmbeddingCache:
     def put(self, model_key: str, text: str, embeds: torch.Tensor) -> None:
         self.directory.mkdir(parents=True, exist_ok=True)
         p = self.path(model_key, text)
-        tmp = p.with_suffix(f".{os.getpid()}.tmp")
-        torch.save({"model": model_key, "text": text, "embeds": embeds.detach().float().cpu()}, tmp)
-        os.replace(tmp, p)
+        entry = {"model": model_key, "text": text, "embeds": embeds.detach().float().cpu()}
+        atomic_write(p, lambda fh: torch.save(entry, fh))
 
     def has_all(self, model_key: str, texts: list[str]) -> bool:
         return all(self.get(model_key, t) is not None for t in texts)

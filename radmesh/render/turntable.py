@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -80,13 +78,7 @@ def turntable(vertices, faces, path=None, *, n: int = 8, elevation: float = 20.0
 
 def _write_png(path: Path, image: np.ndarray) -> None:
     from PIL import Image
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            Image.fromarray(image).save(fh, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    from radmesh.atomic import atomic_write
+
+    atomic_write(path, lambda fh: Image.fromarray(image).save(fh, format="PNG"))
