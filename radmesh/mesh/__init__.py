@@ -18,6 +18,7 @@ from radmesh.mesh.manifold_report import manifold_report
 from radmesh.mesh.mean_edge_length import mean_edge_length
 from radmesh.mesh.mesh import Mesh
 from radmesh.mesh.normalize import Normalization, normalize
+from radmesh.mesh.principal_curvatures import principal_curvatures
 from radmesh.mesh.save_mesh import save_mesh
 from radmesh.mesh.vertex_normals import vertex_normals
 from radmesh.mesh.voronoi_areas import voronoi_areas
@@ -25,4 +26,4 @@ from radmesh.mesh.voronoi_areas import voronoi_areas
 __all__ = ["Mesh", "Normalization", "SUPPORTED_SUFFIXES", "check_manifold", "connected_components",
            "cot_laplacian", "degenerate_faces", "edges", "face_areas", "face_normals",
            "face_quality", "load_mesh", "manifold_report", "mean_edge_length", "normalize",
-           "save_mesh", "vertex_normals", "voronoi_areas", "weld_vertices"]
+           "principal_curvatures", "save_mesh", "vertex_normals", "voronoi_areas", "weld_vertices"]

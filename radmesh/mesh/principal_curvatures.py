@@ -7,6 +7,8 @@ import scipy.sparse as sp
 
 from radmesh.mesh._arrays import as_faces, as_vertices
 from radmesh.mesh.cot_laplacian import cot_laplacian
+from radmesh.mesh.edges import edges
+from radmesh.mesh.vertex_normals import vertex_normals
 from radmesh.mesh.voronoi_areas import voronoi_areas
 
 
@@ -43,14 +45,11 @@ def principal_curvatures(V, F) -> np.ndarray:
     k = np.zeros((n, 2))
     if len(F) == 0:
         return k
-    area = voronoi_areas(V, F)
+    area = np.zeros(n)
+    va = voronoi_areas(V, F)                                    # may stop at the last referenced vertex
+    area[:len(va)] = va
     LV = cot_laplacian(V, F) @ V                               # ≈ −2H·n·A at interior vertices
-    e1 = V[F[:, 1]] - V[F[:, 0]]
-    e2 = V[F[:, 2]] - V[F[:, 0]]
-    nrm = np.zeros((n, 3))
-    cr = np.cross(e1, e2)
-    for j in range(3):
-        np.add.at(nrm, F[:, j], cr)
+    unit = vertex_normals(V, F)
     # corner angles
     P = V[F]                                                    # (m,3,3)
     ang = np.empty((len(F), 3))
@@ -60,21 +59,13 @@ def principal_curvatures(V, F) -> np.ndarray:
         ang[:, j] = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), (a * b).sum(1))
     angle_sum = np.bincount(F.reshape(-1), weights=ang.reshape(-1), minlength=n)
 
-    # boundary vertices: endpoints of edges used by exactly one face
-    ea = F[:, [0, 1, 2]].reshape(-1)
-    eb = F[:, [1, 2, 0]].reshape(-1)
-    key = np.minimum(ea, eb) * n + np.maximum(ea, eb)
-    ukey, count = np.unique(key, return_counts=True)
-    bkey = ukey[count == 1]
+    E, count = edges(F, return_face_count=True)
     boundary = np.zeros(n, dtype=bool)
-    boundary[bkey // n] = True
-    boundary[bkey % n] = True
+    boundary[E[count == 1].reshape(-1)] = True                 # endpoints of one-face edges
     referenced = np.zeros(n, dtype=bool)
     referenced[F.reshape(-1)] = True
     ok = referenced & ~boundary & (area > 0)
 
-    nn = np.linalg.norm(nrm, axis=1)
-    unit = np.divide(nrm, nn[:, None], out=np.zeros_like(nrm), where=nn[:, None] > 0)
     safe = np.where(area > 0, area, 1.0)
     H = -0.5 * (LV * unit).sum(1) / safe
     K = (2.0 * np.pi - angle_sum) / safe
@@ -84,10 +75,9 @@ def principal_curvatures(V, F) -> np.ndarray:
 
     fill = referenced & ~ok
     if fill.any():
-        u = np.concatenate([ea, eb])
-        w = np.concatenate([eb, ea])
-        A = sp.csr_matrix((np.ones(len(u)), (u, w)), shape=(n, n))
-        A.data[:] = 1.0                                         # each neighbour once
+        u = np.concatenate([E[:, 0], E[:, 1]])
+        w = np.concatenate([E[:, 1], E[:, 0]])
+        A = sp.csr_matrix((np.ones(len(u)), (u, w)), shape=(n, n))   # one entry per neighbour
         src = ok.astype(np.float64)
         cnt = A @ src
         tot = A @ (k * src[:, None])
