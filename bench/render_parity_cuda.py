@@ -11,22 +11,30 @@ Compares, on a bumpy torus and an icosphere, 8 random views at 256²:
 * render_views: image max |Δ| and the cosine of d loss/d vertices;
 
 then times forward+backward of ``render_views`` (8 views, 15k faces) at 256² and 512² on both.
+The nvdiffrast side goes through radmesh's own wrappers with ``backend="nvdiffrast"``, which hand
+the inputs to ``nvdiffrast.torch`` unchanged apart from the dtype/contiguity preparation.
 
-    python bench/render_parity_cuda.py
+    python bench/render_parity_cuda.py [--json FILE]
+    python bench/render_parity_cuda.py --dry-run      # CPU against itself, small: checks the script runs
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from radmesh.render import (antialias, interpolate, rasterize, render_views, sample_cameras,
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from radmesh.render import (antialias, interpolate, rasterize, render_views, sample_cameras,  # noqa: E402
                             topology_hash)
-from radmesh.render.backend import nvdiffrast_status
+from radmesh.render.backend import nvdiffrast_status  # noqa: E402
 
 
 def bumpy_torus(a: int = 100, b: int = 75) -> tuple[np.ndarray, np.ndarray]:
@@ -53,20 +61,19 @@ def cos(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a @ b) / (a.norm() * b.norm()).clamp_min(1e-30))
 
 
-def compare(name: str, V: np.ndarray, F: np.ndarray, res: int = 256) -> list[tuple[str, str]]:
-    import nvdiffrast.torch as dr
-    dev = torch.device("cuda")
+def compare(name: str, V: np.ndarray, F: np.ndarray, res: int = 256, ref: str = "nvdiffrast",
+            dev: torch.device = torch.device("cuda")) -> list[tuple[str, str]]:
+    """Rows (check, value) comparing the CPU backend with ``ref`` (run on ``dev``)."""
     cams = sample_cameras(8, generator=torch.Generator().manual_seed(0))
     tri = torch.as_tensor(F, dtype=torch.int32)
     Vt = torch.as_tensor(V, dtype=torch.float32)
     Vh = torch.cat([Vt, torch.ones(len(Vt), 1)], 1)
     pos = torch.einsum("bij,vj->bvi", cams.mvp, Vh).contiguous()
-    ctx = dr.RasterizeCudaContext(device=dev)
     rows: list[tuple[str, str]] = []
 
     # rasterize
     rc, _ = rasterize(pos, tri, (res, res), backend="cpu")
-    rn, _ = dr.rasterize(ctx, pos.to(dev), tri.to(dev), (res, res))
+    rn, _ = rasterize(pos.to(dev), tri.to(dev), (res, res), backend=ref)
     rn = rn.cpu()
     same = rc[..., 3] == rn[..., 3]
     both = same & (rc[..., 3] > 0)
@@ -78,7 +85,7 @@ def compare(name: str, V: np.ndarray, F: np.ndarray, res: int = 256) -> list[tup
     # interpolate (normals-like attribute: unit positions)
     attr = Vt / Vt.norm(dim=1, keepdim=True)
     oc, _ = interpolate(attr, rc, tri, backend="cpu")
-    on, _ = dr.interpolate(attr.to(dev), rn.to(dev), tri.to(dev))
+    on, _ = interpolate(attr.to(dev), rn.to(dev), tri.to(dev), backend=ref)
     rows.append(("interpolate max |Δ| (same id)", f"{float((oc - on.cpu())[both].abs().max()):.2e}"))
 
     # antialias, on each backend's own rasterization with a shaded-looking colour
@@ -86,8 +93,7 @@ def compare(name: str, V: np.ndarray, F: np.ndarray, res: int = 256) -> list[tup
     col_c = torch.where(rc[..., 3:4] > 0, 0.5 + 0.5 * oc, torch.ones(3))
     col_n = torch.where(rn[..., 3:4] > 0, 0.5 + 0.5 * on.cpu(), torch.ones(3))
     ac = antialias(col_c, rc, pos, tri, topology_hash=h, backend="cpu")
-    an = dr.antialias(col_n.to(dev), rn.to(dev), pos.to(dev), tri.to(dev),
-                      topology_hash=h.nvdiffrast_hash(tri.to(dev))).cpu()
+    an = antialias(col_n.to(dev), rn.to(dev), pos.to(dev), tri.to(dev), topology_hash=h, backend=ref).cpu()
     d = (ac - an).abs()
     rows.append(("antialias max / mean |Δ|", f"{float(d.max()):.2e} / {float(d.mean()):.2e}"))
     rows.append(("pixels changed by AA (cpu / nvdiffrast)",
@@ -96,8 +102,8 @@ def compare(name: str, V: np.ndarray, F: np.ndarray, res: int = 256) -> list[tup
     # position gradients: u,v path and silhouette path
     w = torch.rand(8, res, res, 3, generator=torch.Generator().manual_seed(1))
     grads = {}
-    for backend in ("cpu", "nvdiffrast"):
-        d_ = dev if backend == "nvdiffrast" else torch.device("cpu")
+    for backend in ("cpu", ref):
+        d_ = dev if backend == ref else torch.device("cpu")
         p = pos.clone().to(d_).requires_grad_(True)
         r, _ = rasterize(p, tri.to(d_), (res, res), backend=backend)
         o, _ = interpolate(attr.to(d_), r, tri.to(d_), backend=backend)
@@ -109,63 +115,94 @@ def compare(name: str, V: np.ndarray, F: np.ndarray, res: int = 256) -> list[tup
                            torch.ones(3, device=d_))
         (antialias(flat, r, p, tri.to(d_), topology_hash=h, backend=backend) * w.to(d_)).sum().backward()
         grads[backend] = (g_uv, p.grad.cpu())
-    rows.append(("d loss/d pos cosine, interpolate path", f"{cos(grads['cpu'][0], grads['nvdiffrast'][0]):.5f}"))
-    rows.append(("d loss/d pos cosine, antialias path", f"{cos(grads['cpu'][1], grads['nvdiffrast'][1]):.5f}"))
+    grads["ref"] = grads[ref]
+    rows.append(("d loss/d pos cosine, interpolate path", f"{cos(grads['cpu'][0], grads['ref'][0]):.5f}"))
+    rows.append(("d loss/d pos cosine, antialias path", f"{cos(grads['cpu'][1], grads['ref'][1]):.5f}"))
 
     # the full render
     outs = {}
-    for backend in ("cpu", "nvdiffrast"):
-        d_ = dev if backend == "nvdiffrast" else torch.device("cpu")
+    for backend in ("cpu", ref):
+        d_ = dev if backend == ref else torch.device("cpu")
         Vg = Vt.clone().to(d_).requires_grad_(True)
         img = render_views(Vg, F, cams.to(d_), resolution=res, backend=backend)
         (img * w.permute(0, 3, 1, 2).to(d_)).sum().backward()
         outs[backend] = (img.detach().cpu(), Vg.grad.cpu())
+    outs["ref"] = outs[ref]
     rows.append(("render_views max / mean |Δ|",
-                 f"{float((outs['cpu'][0] - outs['nvdiffrast'][0]).abs().max()):.2e} / "
-                 f"{float((outs['cpu'][0] - outs['nvdiffrast'][0]).abs().mean()):.2e}"))
-    rows.append(("render_views d loss/d V cosine", f"{cos(outs['cpu'][1], outs['nvdiffrast'][1]):.5f}"))
-    print(f"\n### {name}: {len(V)} vertices, {len(F)} faces, 8 views at {res}²")
+                 f"{float((outs['cpu'][0] - outs['ref'][0]).abs().max()):.2e} / "
+                 f"{float((outs['cpu'][0] - outs['ref'][0]).abs().mean()):.2e}"))
+    rows.append(("render_views d loss/d V cosine", f"{cos(outs['cpu'][1], outs['ref'][1]):.5f}"))
+    print(f"\n### {name}: {len(V)} vertices, {len(F)} faces, 8 views at {res}², cpu against {ref} on {dev}")
     print("| check | value |\n|---|---|")
     for k, v in rows:
         print(f"| {k} | {v} |")
     return rows
 
 
-def timing(rounds: int = 10) -> None:
-    V, F = bumpy_torus()
-    dev = torch.device("cuda")
+def timing(rounds: int = 10, ref: str = "nvdiffrast", dev: torch.device = torch.device("cuda"),
+           mesh=None, resolutions=(256, 512)) -> dict[str, float]:
+    """Median ms of forward+backward of render_views per backend and resolution."""
+    V, F = mesh if mesh is not None else bumpy_torus()
     cams = sample_cameras(8, generator=torch.Generator().manual_seed(0))
     h = topology_hash(F)
+
+    def sync():
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+
+    out: dict[str, float] = {}
     print(f"\n### forward+backward of render_views, 8 views, {len(F)} faces; median (min) ms")
-    print("| res | cpu | nvdiffrast |\n|---|---|---|")
-    for res in (256, 512):
+    print(f"| res | cpu | {ref} |\n|---|---|---|")
+    for res in resolutions:
         cells = []
-        for backend in ("cpu", "nvdiffrast"):
-            d_ = dev if backend == "nvdiffrast" else torch.device("cpu")
+        for backend in ("cpu", ref):
+            d_ = dev if backend == ref else torch.device("cpu")
             c_ = cams.to(d_)
             ts = []
             for i in range(rounds + 2):
                 Vg = torch.tensor(V, dtype=torch.float32, device=d_, requires_grad=True)
-                torch.cuda.synchronize()
+                sync()
                 t = time.perf_counter()
                 render_views(Vg, F, c_, resolution=res, backend=backend,
                              topology_hash=h).mean().backward()
-                torch.cuda.synchronize()
+                sync()
                 if i >= 2:
                     ts.append((time.perf_counter() - t) * 1e3)
             cells.append(f"{statistics.median(ts):.1f} ({min(ts):.1f})")
+            out[f"render_views {res}² {backend if backend == 'cpu' else 'ref'} ms"] = statistics.median(ts)
         print(f"| {res}² | " + " | ".join(cells) + " |")
+    return out
 
 
-def main() -> int:
-    ok, why = nvdiffrast_status()
-    if not ok:
-        print(f"cannot run the parity check: {why}")
-        return 2
-    print(f"device: {torch.cuda.get_device_name(0)}, torch {torch.__version__}")
-    compare("bumpy torus", *bumpy_torus())
-    compare("icosphere(4)", *icosphere(4))
-    timing()
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dry-run", action="store_true",
+                    help="compare the CPU backend with itself on a small mesh at 32² (no GPU needed)")
+    ap.add_argument("--json", default=None, help="also write the checks to this JSON file")
+    a = ap.parse_args(argv)
+    result: dict[str, object] = {}
+    if a.dry_run:
+        ref, dev = "cpu", torch.device("cpu")
+        result["device"] = "cpu (dry run: cpu against cpu)"
+        meshes = [("bumpy torus (small)", *bumpy_torus(12, 9))]
+        res, resolutions, rounds = 32, (32,), 1
+    else:
+        ok, why = nvdiffrast_status()
+        if not ok:
+            print(f"cannot run the parity check: {why}")
+            if a.json:
+                Path(a.json).write_text(json.dumps({"skipped": why}, indent=2))
+            return 2
+        ref, dev = "nvdiffrast", torch.device("cuda")
+        result["device"] = torch.cuda.get_device_name(0)
+        print(f"device: {torch.cuda.get_device_name(0)}, torch {torch.__version__}")
+        meshes = [("bumpy torus", *bumpy_torus()), ("icosphere(4)", *icosphere(4))]
+        res, resolutions, rounds = 256, (256, 512), 10
+    for name, V, F in meshes:
+        result[name] = dict(compare(name, V, F, res=res, ref=ref, dev=dev))
+    result["timing"] = timing(rounds, ref=ref, dev=dev, mesh=meshes[0][1:], resolutions=resolutions)
+    if a.json:
+        Path(a.json).write_text(json.dumps(result, indent=2))
     return 0
 
 
