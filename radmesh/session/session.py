@@ -39,10 +39,11 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from radmesh.atomic import atomic_write_text
-from radmesh.errors import MeshError, RunError, SelectionError
+from radmesh.errors import MeshError, RunError
 from radmesh.run.lock import RunLock
 from radmesh.run.schema import damage, read_npz, set_aside, snapshot_files, write_npz
 from radmesh.run.types import Snapshot, load_snapshot
+from radmesh.selection import selection_mask
 from radmesh.session.tree import EditNode
 from radmesh.session.worker import RunWorker
 
@@ -332,14 +333,8 @@ class Session:
             p = self._node(parent)
             g = self.geometry(parent, snapshot)
             if selection is not None:
-                selection = np.asarray(selection)
-                if selection.shape != (len(g.vertices),):
-                    raise SelectionError(f"the selection has {selection.shape} entries but the base mesh "
-                                         f"({p.label()}, entry {snapshot}) has {len(g.vertices)} vertices")
-                selection = selection.astype(bool)
-                if not selection.any():
-                    raise SelectionError("the selection is empty: select a region (or Select all for a "
-                                         "global deformation)")
+                selection = selection_mask(selection, len(g.vertices), require_nonempty=True,
+                                           name=f"selection (on {p.label()}, entry {snapshot})")
             if guidance == "target" and not target:
                 raise RunError("target guidance needs a target mesh: choose one with the file picker")
             idx = len(self.timeline(parent)) + snapshot if snapshot < 0 else snapshot
