@@ -18,6 +18,9 @@ from radmesh.render.cameras import look_at
 #: The paper's CLIP evaluation views: 4 elevations x 8 azimuths = 32 views.
 CLIP_ELEVATIONS = (15.0, 30.0, 45.0, 60.0)
 CLIP_AZIMUTHS = tuple(float(a) for a in range(0, 360, 45))
+#: The paper's VQA evaluation views: 2 elevations x the same 8 azimuths = 16 views.
+VQA_ELEVATIONS = (30.0, 60.0)
+VQA_AZIMUTHS = CLIP_AZIMUTHS
 
 
 @dataclass

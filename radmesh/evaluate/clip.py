@@ -93,25 +93,28 @@ class ClipScorer:
         return {"clip_score": float(per.mean()), "clip_per_view": per.tolist(), "clip_model": self.name}
 
 
-def clip_views(vertices, faces, *, resolution: int = 224, fov: float = 45.0, renderer: str = "builtin") -> np.ndarray:
+def clip_views(vertices, faces, *, resolution: int = 224, fov: float = 45.0, renderer: str = "builtin",
+               elevations=CLIP_ELEVATIONS, azimuths=CLIP_AZIMUTHS) -> np.ndarray:
     """The paper's 32 evaluation views of a mesh: elevations 15/30/45/60° × azimuths 0..315° step 45°,
     white background, gray diffuse shading lit from the camera, distance fit to the bounding sphere.
 
     ``renderer``: ``"builtin"`` (this package's deterministic rasterizer, any machine) or
     ``"radmesh"`` (the run's renderer ``radmesh.render.render_views`` with its default lights, i.e.
-    the look the guidance saw). Returns ``(32,H,W,3) uint8`` (elevation-major).
+    the look the guidance saw). ``elevations``/``azimuths`` (degrees) pick another grid of views
+    in the same look (the VQA score's 16, ``radmesh.evaluate.vqa.vqa_views``). Returns
+    ``(len(elevations)·len(azimuths),H,W,3) uint8`` (elevation-major).
     """
     c, d = framing(vertices, fov=fov)
     if renderer == "builtin":
-        cams = orbit_cameras(CLIP_ELEVATIONS, CLIP_AZIMUTHS, distance=d, fov=fov, center=c)
+        cams = orbit_cameras(elevations, azimuths, distance=d, fov=fov, center=c)
         return shade_views(vertices, faces, cams, resolution=resolution)
     if renderer != "radmesh":
         raise RenderError(f"unknown renderer {renderer!r}: use 'builtin' or 'radmesh'")
     from radmesh.render import orbit_cameras as render_orbit
     from radmesh.render import render_views
 
-    el = np.repeat(np.asarray(CLIP_ELEVATIONS), len(CLIP_AZIMUTHS))
-    az = np.tile(np.asarray(CLIP_AZIMUTHS), len(CLIP_ELEVATIONS))
+    el = np.repeat(np.asarray(elevations, np.float64), len(azimuths))
+    az = np.tile(np.asarray(azimuths, np.float64), len(elevations))
     cams = render_orbit(el, az, d, fov, target=c)
     with torch.no_grad():
         img = render_views(np.asarray(vertices, np.float64), np.asarray(faces), cams, resolution=resolution)

@@ -5,6 +5,9 @@ does not re-implement it: it calls the reference package ``t2v_metrics`` when th
 installed *and* the weights are already in the Hugging Face cache. Otherwise
 :func:`load_vqa` raises :class:`~radmesh.errors.GuidanceUnavailable` with the reason, and the report
 says "VQA: not computed (...)" instead of a number.
+
+The paper scores VQA on its own 16 views (elevations 30° and 60° × 8 azimuths), not CLIP's 32:
+:func:`vqa_views` renders them in the CLIP views' look.
 """
 
 from __future__ import annotations
@@ -16,8 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from radmesh.errors import GuidanceUnavailable
+from radmesh.evaluate.cameras import VQA_AZIMUTHS, VQA_ELEVATIONS
 
 DEFAULT_VQA = "clip-flant5-xxl"
+#: Render side of the VQA views: CLIP-FlanT5's image encoder is CLIP ViT-L/14 at 336 px.
+VQA_RESOLUTION = 336
 _HUB_IDS = {"clip-flant5-xxl": "zhiqiulin/clip-flant5-xxl", "clip-flant5-xl": "zhiqiulin/clip-flant5-xl"}
 
 
@@ -51,6 +57,33 @@ class VqaScorer:
             s = self.metric(images=paths, texts=[prompt])
         per = np.asarray(s.detach().cpu().numpy() if hasattr(s, "detach") else s, np.float64).reshape(len(paths), -1)[:, 0]
         return {"vqa_score": float(per.mean()), "vqa_per_view": per.tolist(), "vqa_model": self.name}
+
+
+def vqa_views(vertices, faces, *, resolution: int = VQA_RESOLUTION, renderer: str = "builtin") -> np.ndarray:
+    """The paper's 16 VQA views of a mesh: elevations 30/60° × azimuths 0..315° step 45°, rendered
+    like :func:`radmesh.evaluate.clip.clip_views` (same framing, shading and ``renderer`` choice).
+
+    Parameters
+    ----------
+    vertices : (V,3) float array; faces : (F,3) int array.
+    resolution : image side in pixels (336 default).
+    renderer : ``"builtin"`` or ``"radmesh"`` (see ``clip_views``).
+
+    Returns
+    -------
+    (16, resolution, resolution, 3) uint8, elevation-major (8 views at 30°, then 8 at 60°).
+
+    Example
+    -------
+    >>> import trimesh
+    >>> s = trimesh.creation.icosphere(2)
+    >>> vqa_views(s.vertices, s.faces, resolution=32).shape
+    (16, 32, 32, 3)
+    """
+    from radmesh.evaluate.clip import clip_views
+
+    return clip_views(vertices, faces, resolution=resolution, renderer=renderer, elevations=VQA_ELEVATIONS,
+                      azimuths=VQA_AZIMUTHS)
 
 
 def load_vqa(model: str = DEFAULT_VQA, *, device: str = "cpu") -> VqaScorer:
