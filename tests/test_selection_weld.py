@@ -186,3 +186,20 @@ def test_cli_reads_the_selection_through_the_weld_map_and_says_so_once(split, tm
     err = capsys.readouterr().err
     assert err.count("welded 3198 duplicate vertices") == 1
     assert "the file's 3840 vertices are 642 here" in err
+
+
+def test_session_branch_selection_uses_the_one_check(tmp_path):
+    from radmesh.mesh import Mesh
+    from radmesh.session import Session
+
+    V, F = icosphere(2)
+    s = Session(Mesh(V, F), tmp_path / "s")
+    try:
+        bad = np.zeros(len(V), np.int64)
+        bad[:3] = 2  # not a mask: it used to become True silently
+        with pytest.raises(SelectionError, match="must be a bool mask"):
+            s.new_edit("original", 0, selection=bad, guidance="target", target="x.obj")
+        with pytest.raises(SelectionError, match=r"on original, entry 0\) has 5 entries"):
+            s.new_edit("original", 0, selection=np.ones(5, bool), guidance="target", target="x.obj")
+    finally:
+        s.close()
