@@ -7,15 +7,13 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from radmesh.errors import MeshError
+from radmesh.mesh import edges
 
 
 def unique_edges(faces) -> tuple[np.ndarray, np.ndarray]:
-    """Undirected edges of a triangle mesh: ``(E,2) int64`` sorted pairs and ``(E,)`` face counts."""
-    F = np.asarray(faces, np.int64)
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    und = np.sort(he, axis=1)
-    E, counts = np.unique(und, axis=0, return_counts=True)
-    return E.reshape(-1, 2), counts
+    """Undirected edges of a triangle mesh: ``(E,2) int64`` sorted pairs and ``(E,)`` face counts
+    (:func:`radmesh.mesh.edges`)."""
+    return edges(faces, return_face_count=True)
 
 
 def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
