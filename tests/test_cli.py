@@ -40,7 +40,7 @@ def test_run_resume_eval(problem, capsys):
                "--epochs", "6", "--out", str(out), *COMMON])
     assert rc == 0
     assert (out / "final.obj").is_file() and (out / "summary.json").is_file()
-    assert sorted(p.name for p in (out / "snapshots").iterdir()) == [
+    assert sorted(p.name for p in (out / "snapshots").glob("*.npz")) == [
         "rmsh0-epoch0.npz", "rmsh1-epoch3.npz", "rmsh2-epoch6.npz"]
     # a second run into the same folder is refused, pointing at resume
     rc = main(["run", str(d / "sphere.obj"), "--select", str(d / "sel.npy"), "--target", str(d / "target.obj"),

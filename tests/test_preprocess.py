@@ -1,4 +1,4 @@
-"""radmesh.preprocess: hole-closed volume, inflation, remesh schedule, the preprocess pipeline."""
+"""radmesh.preprocess: hole-closed volume, inflation, remesh targets."""
 
 from __future__ import annotations
 
@@ -11,8 +11,7 @@ import trimesh
 from radmesh.config import RunConfig
 from radmesh.errors import ConfigError, MeshError, SelectionError
 from radmesh.preprocess import (area_weighted_normals, inflate, inflation_amount, mean_edge_length,
-                                preprocess, reference_avglen, remesh_events, remesh_index_at,
-                                remesh_iterations, remesh_target_length, selection_volume)
+                                reference_avglen, remesh_iterations, remesh_target_length, selection_volume)
 from radmesh.selection import erode_selection, grow_selection
 
 
@@ -290,19 +289,6 @@ def test_init_multiplier_override_and_errors():
         remesh_iterations(rc, -3)
 
 
-def test_remesh_events_on_schedule():
-    loc = RunConfig.preset("local").remesh
-    ev = remesh_events(loc, 2600)
-    assert len(ev) == 26 and ev[0] == (100, 1) and ev[-1] == (2600, 26)
-    assert [e for e, _ in ev] == list(range(100, 2601, 100))
-    assert len(remesh_events(RunConfig.preset("global").remesh, 2200)) == 22
-    assert remesh_events(loc, 250) == [(100, 1), (200, 2), (250, 2)]  # forced final remesh
-    assert remesh_events(loc, 60) == [(60, 1)]
-    assert remesh_index_at(loc, 150, 2600) is None and remesh_index_at(loc, 0, 10) is None
-    off = RunConfig.preset("local").with_overrides(["remesh.enabled=false"]).remesh
-    assert remesh_events(off, 300) == [] and remesh_index_at(off, 100, 300) is None
-
-
 def test_reference_avglen_modes():
     base = RunConfig.preset("local")
     kw = dict(original=0.03, post_init_remesh=0.05, latest=0.07)
@@ -313,34 +299,7 @@ def test_reference_avglen_modes():
     assert reference_avglen(latest, original=0.03) == 0.03  # unknown yet: falls back
 
 
-# ------------------------------------------------------------------ pipeline
-def test_preprocess_local_inflates_by_volume_heuristic():
-    V, F = _icosphere(3)
-    V = V * 0.5
-    sel = V[:, 1] > 0.25
-    cfg = RunConfig.preset("local")
-    pre = preprocess(V, F, sel, cfg)
-    vol = selection_volume(V, F, sel)
-    assert pre.volume == vol and pre.inflation == inflation_amount(vol) and 0 < pre.inflation < 0.4
-    assert pre.vertices.tobytes() == inflate(V, F, sel, pre.inflation).tobytes()
-    assert pre.original_vertices.tobytes() == V.tobytes()
-    assert pre.vertices[~sel].tobytes() == V[~sel].tobytes()
-    assert np.array_equal(pre.core, erode_selection(F, sel, 2)) and not pre.global_mode
-    assert pre.avglen == pytest.approx(mean_edge_length(V, F), rel=1e-15)
-    fixed = preprocess(V, F, sel, cfg.with_overrides(["inflate.amount=0.14"]))
-    assert fixed.inflation == 0.14
-    off = preprocess(V, F, sel, cfg.with_overrides(["inflate.enabled=false"]))
-    assert off.inflation == 0.0 and off.vertices.tobytes() == V.tobytes()
-
-
-def test_preprocess_global_and_empty():
-    V, F = _icosphere(2)
-    pre = preprocess(V, F, None, RunConfig.preset("local"))  # everything selected: no inflation
-    assert pre.global_mode and pre.inflation == 0.0 and pre.selection.all()
-    assert pre.vertices.tobytes() == V.tobytes()
-    assert pre.volume == pytest.approx(trimesh.Trimesh(V, F, process=False).volume, rel=1e-12)
-    with pytest.raises(SelectionError, match="the selection is empty"):
-        preprocess(V, F, np.zeros(len(V), bool), RunConfig.preset("local"))
+# the preprocessing pipeline and the remesh schedule are the run's: tests/test_run_preprocess.py
 
 
 # ------------------------------------------------------------------ properties

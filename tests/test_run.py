@@ -101,7 +101,8 @@ def test_quality_and_schedule(grown):
     assert [i.epoch for i in infos if i.remeshed] == [20, 40, 60]
     assert [s.index for s in run.snapshots] == [0, 1, 2, 3]
     files = sorted(p.name for p in (out / "snapshots").iterdir())
-    assert files == ["rmsh0-epoch0.npz", "rmsh1-epoch20.npz", "rmsh2-epoch40.npz", "rmsh3-epoch60.npz"]
+    snaps = ["rmsh0-epoch0.npz", "rmsh1-epoch20.npz", "rmsh2-epoch40.npz", "rmsh3-epoch60.npz"]
+    assert files == sorted(snaps + [n + ".sha256" for n in snaps])  # each with its checksum
     # Face count changes as the shape grows (the target length is absolute).
     assert len({s.n_faces for s in run.snapshots}) > 1
 
@@ -163,6 +164,7 @@ def test_resume_equivalence(tmp_path, cap_problem):
     for _ in range(13):
         c.step()
     c.save()
+    c.close()  # the writer's lock goes with it (a killed process drops it too)
     c = Run.resume(tmp_path / "c")
     assert c.epoch == 13
     while not c.done:

@@ -1,4 +1,8 @@
-"""Remesh target lengths and iteration counts by remesh index (research note §3.3)."""
+"""Remesh target lengths and iteration counts by remesh index.
+
+When a run remeshes, and with which index, is the run loop's rule (``radmesh.run.Run.step``):
+every ``remesh.every`` epochs and at the last one, the index counting the remeshes so far.
+"""
 
 from __future__ import annotations
 
@@ -12,8 +16,7 @@ def remesh_target_length(cfg: RemeshConfig, remesh_index: int, avglen: float) ->
     """Target edge length of a remesh: ``cfg.multiplier(remesh_index) · avglen``.
 
     Index -1 or 0 is the initial remesh (multiplier ``cfg.init_multiplier``, or the target schedule
-    extrapolated to 0: 1.7444 local, 1.4235 global); index k >= 1 is the k-th in-loop remesh
-    (epoch k·every). ``avglen`` is the mean edge length chosen by ``cfg.use_avglen`` (see
+    extrapolated to 0: 1.7444 local, 1.4235 global); index k >= 1 is the k-th remesh of the loop. ``avglen`` is the mean edge length chosen by ``cfg.use_avglen`` (see
     :func:`reference_avglen`).
 
     Example
@@ -61,44 +64,3 @@ def reference_avglen(cfg: RemeshConfig, *, original: float, post_init_remesh: fl
     if cfg.use_avglen == "latest" and latest is not None:
         return float(latest)
     return float(original)
-
-
-def remesh_index_at(cfg: RemeshConfig, epoch: int, epochs: int) -> int | None:
-    """The remesh index of the in-loop remesh after 1-based ``epoch`` of an ``epochs``-long run, or
-    None when that epoch does not remesh.
-
-    As in the official code, remeshes happen when ``epoch % cfg.every == 0`` and, forced, at the
-    last epoch, with index ``epoch // cfg.every`` (so a forced final remesh between multiples repeats
-    the previous index's target). In-loop indices are clamped to >= 1, so a run shorter than
-    ``every`` still uses the first in-loop target rather than the initial-remesh settings.
-
-    Example
-    -------
-    >>> from radmesh.config import RunConfig
-    >>> r = RunConfig.preset("local").remesh
-    >>> remesh_index_at(r, 100, 2600), remesh_index_at(r, 150, 2600), remesh_index_at(r, 2600, 2600)
-    (1, None, 26)
-    """
-    if not cfg.enabled or epoch < 1 or epoch > epochs:
-        return None
-    if epoch % cfg.every == 0 or epoch == epochs:
-        return max(1, epoch // cfg.every)
-    return None
-
-
-def remesh_events(cfg: RemeshConfig, epochs: int) -> list[tuple[int, int]]:
-    """Every in-loop remesh of an ``epochs``-long run as (epoch, remesh_index) pairs (the initial
-    remesh, index 0, happens before epoch 1 and is not listed). Empty when remeshing is disabled.
-
-    Example
-    -------
-    >>> from radmesh.config import RunConfig
-    >>> remesh_events(RunConfig.preset("local").remesh, 250)
-    [(100, 1), (200, 2), (250, 2)]
-    """
-    out = []
-    for e in range(1, epochs + 1):
-        k = remesh_index_at(cfg, e, epochs)
-        if k is not None:
-            out.append((e, k))
-    return out
