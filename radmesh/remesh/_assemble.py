@@ -6,11 +6,10 @@ from numba import njit
 
 
 @njit(nogil=True, cache=True)
-def assemble(w, nV0, F0):
+def assemble(w, F0):
     """Compact the alive vertices (slot order) and faces (untouched input faces first, in input order,
-    then the new ones) of the working mesh ``w`` (a :class:`radmesh.remesh._ops.Work`) made from ``nV0``
-    input vertices and the input faces ``F0``. Returns ``(V, F, sel, vertex_origin, face_origin,
-    bary_face, bary)``."""
+    then the new ones) of the working mesh ``w`` (a :class:`radmesh.remesh._ops.Work`) made from the input
+    faces ``F0``. Returns ``(V, F, sel, vertex_origin, face_origin, bary_face, bary)``."""
     P, F, sel, alive, moved, forig, vface, bary, cnt = (w.P, w.F, w.sel, w.alive, w.moved, w.forig, w.vface,
                                                         w.bary, w.cnt)
     nV = cnt[0]
@@ -36,11 +35,11 @@ def assemble(w, nV0, F0):
         So[j] = sel[v]
         f = vface[v]
         bf[j] = f
-        if v < nV0 and not moved[v]:
-            vo[j] = v
+        if w.vorig[v] >= 0 and not moved[v]:
+            vo[j] = w.vorig[v]
             if f >= 0:
                 for c in range(3):
-                    if F0[f, c] == v:
+                    if F0[f, c] == vo[j]:
                         bo[j, c] = 1.0
         else:
             bo[j, 0] = bary[v, 0]

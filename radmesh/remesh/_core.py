@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from radmesh.remesh._assemble import assemble, input_maps, selected_area_and_lock
-from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, collapse_short_edges, flip_valences,
+from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, collapse_short_edges, compact, flip_valences,
                                  remove_slivers, split_long_edges, tangential_smooth)
 from radmesh.remesh._project import Surface, interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
@@ -83,7 +83,7 @@ def _grown(a, cap, fill):
     return out
 
 
-_FILL = dict(vhe=-1, vface=-1, vbe=-1, F=-1, forig=-1, opp=-1)
+_FILL = dict(vhe=-1, vface=-1, vbe=-1, vorig=-1, F=-1, forig=-1, opp=-1)
 
 
 def _work(V, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, capV, capF, maxval) -> Work:
@@ -95,7 +95,8 @@ def _work(V, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, capV, capF, maxval
                 vhe=_grown(vhe, capV, -1), val=_grown(val, capV, 0), vb=_grown(vb, capV, False),
                 sel=_grown(sel, capV, False), lock=_grown(lock, capV, False), Lv=_grown(Lv, capV, 0.0),
                 vface=_grown(vface, capV, -1), vbe=_grown(vbe, capV, -1), moved=np.zeros(capV, np.bool_),
-                alive=alive, bary=np.zeros((capV, 3)), forig=_grown(np.arange(nF, dtype=np.int64), capF, -1),
+                alive=alive, bary=np.zeros((capV, 3)), vorig=_grown(np.arange(nV, dtype=np.int64), capV, -1),
+                forig=_grown(np.arange(nF, dtype=np.int64), capF, -1),
                 mark=np.zeros(capV, np.int64), tch=np.zeros(capV, np.int64), Q=np.empty((capV, 3)),
                 W=np.empty((capV, 7)), buf=np.empty(2 * maxval + 16, np.int64),
                 buf2=np.empty(2 * maxval + 16, np.int64),
@@ -254,6 +255,7 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
         while split_long_edges(w, SPLIT_ABOVE)[0] != 0:
             w = _grow(w)  # the arrays are full: the split resumes where it stopped
         collapse_short_edges(w, _COLLAPSE)
+        compact(w)
         flip_valences(w, _FLIP)
         if smooth:
             for _s in range(_RELAX_SWEEPS):
@@ -263,9 +265,10 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     # vertices are final (on the input surface); remove the very short edges projection can leave by
     # collapsing them onto an endpoint (no vertex moves), then flip what is still flat
     collapse_short_edges(w, _CLEANUP)
+    compact(w)
     flip_valences(w, _FLIP_QUALITY)
     remove_slivers(w, surf, _SLIVER_Q, _SLIVER_ROUNDS)
-    Vo, Fo, So, vo, fo, bf, bo = assemble(w, nV, F)
+    Vo, Fo, So, vo, fo, bf, bo = assemble(w, F)
     Ao = None
     if A is not None:
         keep = vo >= 0

@@ -36,6 +36,8 @@ class Work(NamedTuple):
         vbe: (capV,) int64 input boundary half-edge near a boundary vertex, -1 if none.
         moved: (capV,) bool left its input position (or is new). alive: (capV,) bool not collapsed away.
         bary: (capV,3) float64 barycentric coordinates in ``vface`` after projection.
+        vorig: (capV,) int64 input index of an input vertex, -1 for a new one (slots are renumbered by
+            :func:`compact`).
         forig: (capF,) int64 input index of an untouched input face, -1 once an operation changed it.
         mark, tch: (capV,) int64 scratch stamps. Q: (capV,3), W: (capV,7) float64 smoothing scratch.
         buf, buf2: (2 maxval + 16,) int64 fan buffers.
@@ -57,6 +59,7 @@ class Work(NamedTuple):
     moved: np.ndarray
     alive: np.ndarray
     bary: np.ndarray
+    vorig: np.ndarray
     forig: np.ndarray
     mark: np.ndarray
     tch: np.ndarray
@@ -182,6 +185,7 @@ def _split(h, w):
     vb[m] = t == -1
     moved[m] = True
     alive[m] = True
+    w.vorig[m] = -1
     vface[m] = vface[a]
     vbe[m] = vbe[a] if vb[a] else vbe[b]
     g0 = cnt[1]
@@ -326,37 +330,111 @@ def split_long_edges(w, hi):
 
 
 @njit(nogil=True, cache=True)
-def _faces_ok(r, s, p, smove, c, d, f0, f1, Le2, cos_min, P, F, fb, n):
-    """New edge lengths and normal turns of the faces in fan ``fb`` when r and s merge at ``p``."""
+def compact(w):
+    """Close the holes that collapses leave in the :class:`Work` mesh ``w``: renumber the alive vertices
+    and faces in their slot order (so the output, and every kernel's visiting order, stay the same) and
+    return the new ``(n_vertices, n_faces)``."""
+    F, opp, vhe, cnt = w.F, w.opp, w.vhe, w.cnt
+    nV = cnt[0]
+    nF = cnt[1]
+    newv = np.full(nV, -1, np.int64)
+    k = 0
+    for v in range(nV):
+        if w.alive[v]:
+            newv[v] = k
+            k += 1
+    newf = np.full(nF, -1, np.int64)
+    m = 0
+    for f in range(nF):
+        if F[f, 0] >= 0:
+            newf[f] = m
+            m += 1
+    for v in range(nV):
+        j = newv[v]
+        if j < 0 or j == v:
+            continue
+        for c in range(3):
+            w.P[j, c] = w.P[v, c]
+            w.bary[j, c] = w.bary[v, c]
+        w.val[j] = w.val[v]
+        w.vb[j] = w.vb[v]
+        w.sel[j] = w.sel[v]
+        w.lock[j] = w.lock[v]
+        w.Lv[j] = w.Lv[v]
+        w.vface[j] = w.vface[v]
+        w.vbe[j] = w.vbe[v]
+        w.moved[j] = w.moved[v]
+        w.alive[j] = True
+        w.vorig[j] = w.vorig[v]
+        w.mark[j] = w.mark[v]
+        vhe[j] = vhe[v]
+    for j in range(k):
+        h = vhe[j]
+        if h >= 0:
+            vhe[j] = 3 * newf[h // 3] + h % 3
+    for v in range(k, nV):
+        w.alive[v] = False
+        vhe[v] = -1
+    for f in range(nF):
+        g = newf[f]
+        if g < 0:
+            continue
+        for c in range(3):
+            F[g, c] = newv[F[f, c]]
+            o = opp[3 * f + c]
+            opp[3 * g + c] = -1 if o < 0 else 3 * newf[o // 3] + o % 3
+        w.forig[g] = w.forig[f]
+    for f in range(m, nF):
+        F[f, 0] = -1
+    cnt[0] = k
+    cnt[1] = m
+    return k, m
+
+
+@njit(nogil=True, cache=True)
+def _lengths_ok(p, smove, c, d, f0, f1, Le2, P, F, fb, n):
+    """Whether no edge of the faces in fan ``fb[:n]`` (other than f0, f1) gets longer than ``sqrt(Le2)``
+    when the fan's vertex moves to ``p`` (with ``smove`` False the edges to c and d exist already)."""
     px, py, pz = p
     for k in range(n):
-        fg = fb[k] // 3
+        g = fb[k]
+        fg = g // 3
         if fg == f0 or fg == f1:
             continue
-        x0 = F[fg, 0]
-        x1 = F[fg, 1]
-        x2 = F[fg, 2]
-        ox, oy, oz = _fnormal(P, x0, x1, x2)
-        # rotate the face so the moving corner (r or s) comes first: (p, y, z)
-        if x0 == r or x0 == s:
-            y = x1
-            z = x2
-        elif x1 == r or x1 == s:
-            y = x2
-            z = x0
-        else:
-            y = x0
-            z = x1
+        y = _tgt(F, g)
+        z = _src(F, prv(g))
+        ax = P[y, 0] - px
+        ay = P[y, 1] - py
+        az = P[y, 2] - pz
+        if ax * ax + ay * ay + az * az > Le2 and (smove or (y != c and y != d)):
+            return False
+        bx = P[z, 0] - px
+        by = P[z, 1] - py
+        bz = P[z, 2] - pz
+        if bx * bx + by * by + bz * bz > Le2 and (smove or (z != c and z != d)):
+            return False
+    return True
+
+
+@njit(nogil=True, cache=True)
+def _normals_ok(p, f0, f1, Le2, cos_min, P, F, fb, n):
+    """Whether no face in fan ``fb[:n]`` (other than f0, f1) degenerates or turns its normal by more than
+    ``acos(cos_min)`` when the fan's vertex moves to ``p``."""
+    px, py, pz = p
+    for k in range(n):
+        g = fb[k]
+        fg = g // 3
+        if fg == f0 or fg == f1:
+            continue
+        y = _tgt(F, g)
+        z = _src(F, prv(g))
+        ox, oy, oz = _fnormal(P, F[fg, 0], F[fg, 1], F[fg, 2])
         ax = P[y, 0] - px
         ay = P[y, 1] - py
         az = P[y, 2] - pz
         bx = P[z, 0] - px
         by = P[z, 1] - py
         bz = P[z, 2] - pz
-        if ax * ax + ay * ay + az * az > Le2 and (smove or (y != c and y != d)):
-            return False
-        if bx * bx + by * by + bz * bz > Le2 and (smove or (z != c and z != d)):
-            return False
         nx, ny, nz = _cross(ax, ay, az, bx, by, bz)
         nn = np.sqrt(nx * nx + ny * ny + nz * nz)
         on = np.sqrt(ox * ox + oy * oy + oz * oz)
@@ -372,7 +450,8 @@ def _collapse_ok(r, s, p, smove, c, d, bedge, f0, f1, Le2, cos_min, w):
     """Link condition, new edge lengths and face-normal turns for collapsing r into s at ``p``."""
     P, F, opp, vhe, mark, cnt, buf, buf2 = w.P, w.F, w.opp, w.vhe, w.mark, w.cnt, w.buf, w.buf2
     px, py, pz = p
-    # cheap test first: the new edges to the opposite vertices (they already exist if s stays put)
+    # cheapest tests first: the new edges to the opposite vertices (they already exist if s stays put),
+    # then the new edge lengths (nearly every rejection), then the face turns and the link condition
     if smove:
         dx = P[c, 0] - px
         dy = P[c, 1] - py
@@ -386,13 +465,14 @@ def _collapse_ok(r, s, p, smove, c, d, bedge, f0, f1, Le2, cos_min, w):
             if dx * dx + dy * dy + dz * dz > Le2:
                 return False, 0, 0
     nr = fan(r, opp, vhe, buf)
-    if nr < 0:
-        return False, 0, 0
-    # geometry around r first (the most frequent rejection), then the link condition, then around s
-    if not _faces_ok(r, s, p, smove, c, d, f0, f1, Le2, cos_min, P, F, buf, nr):
+    if nr < 0 or not _lengths_ok(p, smove, c, d, f0, f1, Le2, P, F, buf, nr):
         return False, 0, 0
     ns = fan(s, opp, vhe, buf2)
-    if ns < 0:
+    if ns < 0 or (smove and not _lengths_ok(p, smove, c, d, f0, f1, Le2, P, F, buf2, ns)):
+        return False, 0, 0
+    if not _normals_ok(p, f0, f1, Le2, cos_min, P, F, buf, nr):
+        return False, 0, 0
+    if smove and not _normals_ok(p, f0, f1, Le2, cos_min, P, F, buf2, ns):
         return False, 0, 0
     # link condition: a and b share exactly the vertices opposite the edge
     st = cnt[2]
@@ -413,8 +493,6 @@ def _collapse_ok(r, s, p, smove, c, d, bedge, f0, f1, Le2, cos_min, w):
             common += 1
             mark[x] = st + 1
     if common != (1 if bedge else 2):
-        return False, 0, 0
-    if smove and not _faces_ok(r, s, p, smove, c, d, f0, f1, Le2, cos_min, P, F, buf2, ns):
         return False, 0, 0
     return True, nr, ns
 
