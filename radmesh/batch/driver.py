@@ -330,7 +330,7 @@ def run_batch(jobs: list[Job], options: BatchOptions, *,
                 t = time.perf_counter()
                 _check_on_workers(ray, todo, checked, opts, gpus)
                 overhead["check"] = time.perf_counter() - t
-                _sweep(ray, todo, opts, gpus, manifest, monitor, overhead)
+                _sweep(ray, todo, opts, gpus, manifest, monitor, overhead, checked.epochs)
             finally:
                 if own:
                     ray.shutdown()
@@ -348,7 +348,7 @@ def run_batch(jobs: list[Job], options: BatchOptions, *,
 
 
 def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest: dict,
-           monitor: Callable | None, overhead: dict[str, float]) -> None:
+           monitor: Callable | None, overhead: dict[str, float], epochs: dict[str, int]) -> None:
     from tqdm import tqdm
 
     from radmesh.batch.worker import execute, unpack_folder
@@ -361,7 +361,7 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
     threads = max(1, int(opts.cpus_per_run))
     refs: dict[str, Any] = {}
     pending: dict[Any, Job] = {}
-    totals: dict[str, int] = {}
+    totals: dict[str, int] = {j.id: epochs.get(j.id, 0) for j in todo}
     t_submit = time.perf_counter()
     for j in todo:
         spec = {"job": j.to_dict(), "out": str(out.resolve()), "shared_fs": opts.shared_fs,

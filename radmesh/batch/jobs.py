@@ -307,11 +307,12 @@ def load_jobs(path: str | Path) -> list[Job]:
 
 @dataclass
 class Checked:
-    """The outcome of :func:`validate_jobs`: each job's guidance kind, and the jobs that will fail
-    on their own (a mesh that does not load) with their message."""
+    """The outcome of :func:`validate_jobs`: each job's guidance kind and epochs, and the jobs that
+    will fail on their own (a mesh that does not load) with their message."""
 
     kinds: dict[str, str]
     doomed: dict[str, str]
+    epochs: dict[str, int] = field(default_factory=dict)
 
 
 def validate_jobs(jobs: list[Job]) -> Checked:
@@ -330,6 +331,7 @@ def validate_jobs(jobs: list[Job]) -> Checked:
 
     errors: list[str] = []
     kinds: dict[str, str] = {}
+    epochs: dict[str, int] = {}
     doomed: dict[str, str] = {}
     meshes: dict[str, Any] = {}
 
@@ -351,11 +353,11 @@ def validate_jobs(jobs: list[Job]) -> Checked:
                 else:
                     local = not bool(load_selection(j.selection, m).all())
             cfg = _build_config(j.run_args(), local)
-            kinds[j.id] = cfg.guidance.kind
+            kinds[j.id], epochs[j.id] = cfg.guidance.kind, int(cfg.epochs)
             if cfg.guidance.kind == "target" and isinstance(mesh(j.target), MeshError):
                 raise ConfigError(f"target mesh: {mesh(j.target)}")
         except RadmeshError as e:
             errors.append(f"{j.label}: {e}")
     if errors:
         raise JobsError("; ".join(errors))
-    return Checked(kinds, doomed)
+    return Checked(kinds, doomed, epochs)
