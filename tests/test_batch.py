@@ -310,3 +310,24 @@ def test_without_ray_the_cli_names_the_extra(inputs, tmp_path, monkeypatch, caps
     err = capsys.readouterr().err
     assert rc == 2 and "pip install 'radmesh[batch]'" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+def test_guidance_cache_loads_once_per_setting_and_starts_like_new(inputs):
+    import torch
+
+    from radmesh.batch.worker import GuidanceCache
+    from radmesh.config import RunConfig
+
+    def cfg(target: str, seed: int):
+        return RunConfig.preset("global").with_overrides([
+            "guidance.kind=target", f"guidance.target={inputs / target}", f"seed={seed}", "device=cpu"])
+
+    cache = GuidanceCache()
+    g = cache.get(cfg("target.obj", 1))
+    torch.rand(5, generator=g.generator)  # a run draws from it
+    again = cache.get(cfg("target.obj", 7))  # another seed: the same guidance, restarted for seed 7
+    assert again is g and cache.loads == 1
+    assert torch.equal(g.generator.get_state(), torch.Generator().manual_seed(7).get_state()) and g.seed == 7
+    other = cache.get(cfg("egg.obj", 7))  # another target replaces it
+    assert other is not g and cache.loads == 2 and cache.current is other
+    assert cache.get(cfg("target.obj", 7)) is not g and cache.loads == 3

@@ -15,7 +15,7 @@ import socket
 import tarfile
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,14 +46,17 @@ def has_snapshot(run_dir: str | Path) -> bool:
 
 @dataclass
 class GuidanceCache:
-    """Guidances built in this process, by their settings (everything but the seed).
+    """The guidance this process built last, with its settings (everything but the seed).
 
-    :meth:`get` returns the cached guidance with its generator reset to the run's seed, exactly as
-    a freshly built one would start, so a cached guidance gives a run the same result as
-    ``radmesh run``. ``loads`` counts the guidances actually built (model loads).
+    :meth:`get` returns it again for a run with the same settings, its generator reset to the
+    run's seed exactly as a freshly built one starts, so a cached guidance gives a run the same
+    result as ``radmesh run``. Other settings replace it: only one guidance (one set of model
+    weights) is resident at a time, so a GPU never holds two. ``loads`` counts the guidances
+    actually built (model loads).
     """
 
-    entries: dict[str, Any] = field(default_factory=dict)
+    current_key: str | None = None
+    current: Any = None
     loads: int = 0
 
     @staticmethod
@@ -76,16 +79,28 @@ class GuidanceCache:
         from radmesh.guidance import make_guidance
 
         k = self.key(config)
-        g = self.entries.get(k)
-        if g is None:
-            g = make_guidance(config.guidance.kind, **config.guidance_options())
-            self.loads += 1
-            self.entries[k] = g
+        if k == self.current_key and self.current is not None:
+            g = self.current
+            seed = int(config.seed)
+            g.set_rng_state({"seed": seed, "generator": torch.Generator(device="cpu").manual_seed(seed).get_state()})
+            g.last_terms = {}
             return g
-        seed = int(config.seed)
-        g.set_rng_state({"seed": seed, "generator": torch.Generator(device="cpu").manual_seed(seed).get_state()})
-        g.last_terms = {}
+        self.clear()
+        g = make_guidance(config.guidance.kind, **config.guidance_options())
+        self.loads += 1
+        self.current_key, self.current = k, g
         return g
+
+    def clear(self) -> None:
+        """Drop the cached guidance and give its memory back (host and GPU)."""
+        import gc
+
+        import torch
+
+        self.current_key = self.current = None
+        gc.collect()
+        if torch.cuda.is_available():
+            torch.cuda.empty_cache()
 
 
 #: This worker process's guidance cache (see the module docstring).
