@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from radmesh.run.schema import SCHEMA_VERSION, blob_tensor, read_npz, tensor_blob, write_npz
-from radmesh.run.types import EpochInfo, Snapshot
+from radmesh.run.types import EpochInfo, Snapshot, mesh_state_arrays
 
 __all__ = ["RunState", "state_arrays", "state_from_arrays", "read_state", "write_state",
            "history_json", "history_from_json"]
@@ -102,17 +102,12 @@ def state_arrays(s: RunState, *, layers: dict[str, np.ndarray] | None = None) ->
     d: dict[str, Any] = {
         "deform_by_csd_cfg": s.config.to_json(),
         "dataset_cfg": json.dumps({"mesh": s.source_path, "local": not bool(np.all(s.original_selection))}),
-        "deformed_verts": s.vertices,
-        "deformed_faces": s.faces,
+        **mesh_state_arrays(s.vertices, s.faces, s.selection, s.face_origin, s.original_xyz, s.epoch, layers),
         "original_verts": s.original_vertices,
         "original_faces": s.original_faces,
-        "new2old_fi": s.face_origin,
         "original_vsel": s.original_selection,
-        "deformed_vsel": s.selection,
-        "original_geometry_xyz_for_current_triangles": s.original_xyz,
         "radmesh_schema": np.int64(SCHEMA_VERSION),
         "radmesh_remesh_index": np.int64(s.remesh_count),
-        "radmesh_epoch": np.int64(s.epoch),
         "radmesh_normalization": json.dumps(s.normalization.to_dict()),
         "radmesh_exp_avg": s.exp_avg,
         "radmesh_exp_avg_sq": s.exp_avg_sq,
@@ -130,8 +125,6 @@ def state_arrays(s: RunState, *, layers: dict[str, np.ndarray] | None = None) ->
         "radmesh_current": s.current,
         "radmesh_user_verts": s.user_vertices,
     }
-    for name, arr in (layers or {}).items():
-        d[f"layer_{name}"] = arr
     return d
 
 

@@ -64,8 +64,31 @@ class Snapshot:
         return snapshot_name(self.index, self.epoch).removesuffix(".npz")
 
 
+#: Keys of a mesh state (a snapshot, or a session's latest result) → the names that session
+#: ``result.npz`` files used before they shared the snapshot keys; read as aliases.
+_OLD_RESULT_KEYS = {"deformed_verts": "vertices", "deformed_faces": "faces", "deformed_vsel": "selection",
+                    "new2old_fi": "face_origin", "original_geometry_xyz_for_current_triangles": "original_xyz",
+                    "radmesh_epoch": "epoch"}
+
+
+def mesh_state_arrays(vertices: np.ndarray, faces: np.ndarray, selection: np.ndarray, face_origin: np.ndarray,
+                      original_xyz: np.ndarray | None, epoch: int,
+                      layers: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """The ``.npz`` arrays of one mesh state under the snapshot keys (what :func:`load_snapshot`
+    reads): ``vertices (V,3)``, ``faces (F,3)``, ``selection (V,)``, ``face_origin (F,)``,
+    ``original_xyz (V,3)`` or None, ``epoch``, and ``layer_<name>`` arrays."""
+    d = {"deformed_verts": np.asarray(vertices, np.float64), "deformed_faces": np.asarray(faces, np.int64),
+         "deformed_vsel": np.asarray(selection, bool), "new2old_fi": np.asarray(face_origin, np.int64),
+         "radmesh_epoch": np.int64(epoch)}
+    if original_xyz is not None:
+        d["original_geometry_xyz_for_current_triangles"] = np.asarray(original_xyz, np.float64)
+    d.update({f"layer_{k}": v for k, v in (layers or {}).items()})
+    return d
+
+
 def load_snapshot(path: str | Path) -> Snapshot:
-    """Read a snapshot ``.npz`` written by a run (or any file with the official drmsh keys).
+    """Read a snapshot ``.npz`` written by a run (or any file with the official drmsh keys, or a
+    session ``result.npz``, also in its older key names).
 
     The index and epoch come from the ``radmesh_*`` keys, else from the file name. Raises
     ``DamagedFile`` when the file fails its checksum or does not read, ``RunError`` when it lacks
@@ -75,6 +98,9 @@ def load_snapshot(path: str | Path) -> Snapshot:
 
     path = Path(path)
     z = read_npz(path)
+    for key, old in _OLD_RESULT_KEYS.items():
+        if key not in z and old in z:
+            z[key] = z[old]
     named = parse_snapshot_name(path.name) or (-1, 0)
     try:
         V = np.asarray(z["deformed_verts"], dtype=np.float64)

@@ -8,7 +8,8 @@ Folder layout (everything written atomically)::
                                 (vertices, faces, base_origin = original face per base face or -1)
     DIR/edits/<id>/selection.npz  (selection (V,) bool on the base)
     DIR/edits/<id>/run/         the Run's folder (config.json, log.csv, snapshots/, checkpoint.npz, final.*)
-    DIR/edits/<id>/result.npz   the latest deformed state past the last snapshot (written at Stop and Done)
+    DIR/edits/<id>/result.npz   the latest deformed state past the last snapshot (written at Stop and Done),
+                                under the snapshot keys (``radmesh.run.types.mesh_state_arrays``)
 
 ``session.json`` is rewritten at every snapshot (from the worker thread, under a lock), so a crash
 or kill loses at most one remesh interval; a node found "running" on load is "interrupted" and can
@@ -41,8 +42,9 @@ import numpy as np
 from radmesh.atomic import atomic_write_text
 from radmesh.errors import MeshError, RunError
 from radmesh.run.lock import RunLock
-from radmesh.run.schema import damage, read_npz, set_aside, snapshot_files, write_npz
-from radmesh.run.types import Snapshot, load_snapshot
+from radmesh.run.schema import (SNAPSHOT_DIR, damage, parse_snapshot_name, read_npz, set_aside, snapshot_files,
+                                write_npz)
+from radmesh.run.types import Snapshot, load_snapshot, mesh_state_arrays
 from radmesh.selection import selection_mask
 from radmesh.session.tree import EditNode
 from radmesh.session.worker import RunWorker
@@ -247,8 +249,8 @@ class Session:
             return [TimelineEntry("original", "original", 0, len(self.original_faces), None)]
         out: list[TimelineEntry] = []
         for name in list(node.snapshots):
-            p = self.run_dir(node_id) / "snapshots" / name
-            epoch = int(name.rsplit("epoch", 1)[-1].split(".")[0]) if "epoch" in name else 0
+            p = self.run_dir(node_id) / SNAPSHOT_DIR / name
+            epoch = (parse_snapshot_name(name) or (-1, 0))[1]
             out.append(TimelineEntry(name.removesuffix(".npz"), "snapshot", epoch, -1, p))
         res = self.node_dir(node_id) / "result.npz"
         if res.exists():
@@ -271,19 +273,9 @@ class Session:
         from radmesh.mesh import Normalization
 
         norm = Normalization.from_dict(node.normalization) if node.normalization else None
-        if e.kind == "snapshot":
-            s = load_snapshot(e.path)
-            Vn, F, sel, fo, epoch = s.vertices, s.faces, s.selection, s.face_origin, s.epoch
-            layers, oxyz = dict(s.layers), s.original_xyz
-        else:
-            z = read_npz(e.path)
-            try:
-                Vn, F, sel, fo = (np.asarray(z[k]) for k in ("vertices", "faces", "selection", "face_origin"))
-                epoch = int(z["epoch"])
-            except KeyError as err:
-                raise RunError(f"{e.path} is not a session result (no {err} array)") from None
-            layers = {k[len("layer_"):]: np.asarray(z[k]) for k in z if k.startswith("layer_")}
-            oxyz = np.asarray(z["original_xyz"]) if "original_xyz" in z else None
+        s = load_snapshot(e.path)  # a snapshot, or the latest result under the same keys
+        Vn, F, sel, fo, epoch = s.vertices, s.faces, s.selection, s.face_origin, s.epoch
+        layers, oxyz = dict(s.layers), s.original_xyz
         uv = self._uv_origin(node_id, np.asarray(F), fo, sel)
         V = norm.inverse(Vn) if norm is not None else np.asarray(Vn, dtype=np.float64)
         if oxyz is not None:
@@ -491,17 +483,12 @@ class Session:
                     close()
 
     def _write_result(self, node_id: str, run: Any) -> None:
-        extra: dict[str, np.ndarray] = {}
-        if hasattr(run, "layers"):
-            extra.update({f"layer_{k}": v for k, v in run.layers().items()})
-        if getattr(run, "original_xyz", None) is not None:
-            extra["original_xyz"] = np.asarray(run.original_xyz, np.float64)
+        layers = run.layers() if hasattr(run, "layers") else {}
+        arrays = mesh_state_arrays(run.vertices, run.faces, run.selection,
+                                   getattr(run, "face_origin", np.full(len(run.faces), -1)),
+                                   getattr(run, "original_xyz", None), int(run.epoch), layers)
         # uncompressed: written from the worker thread at every snapshot, zlib would stall the run
-        write_npz(self.node_dir(node_id) / "result.npz", {
-            "vertices": np.asarray(run.vertices, np.float64), "faces": np.asarray(run.faces, np.int64),
-            "selection": np.asarray(run.selection, bool),
-            "face_origin": np.asarray(getattr(run, "face_origin", np.full(len(run.faces), -1)), np.int64),
-            "epoch": np.int64(run.epoch), **extra}, compressed=False)
+        write_npz(self.node_dir(node_id) / "result.npz", arrays, compressed=False)
 
     def mark_error(self, node_id: str, message: str) -> None:
         """Record a failed run (called by the GUI on an ``"error"`` update)."""
