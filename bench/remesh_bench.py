@@ -1,18 +1,27 @@
 #!/usr/bin/env python
-"""Benchmark radmesh.remesh against the peer remeshers, in the same run, on the shared meshes.
+"""Benchmark radmesh.remesh side by side with gpytoolbox ``remesh_botsch`` on the shared meshes.
 
-Times and scores ``radmesh.remesh.remesh`` (with barycentric transfer of 8 attribute channels included
-in its time) next to gpytoolbox ``remesh_botsch``, pymeshlab isotropic remeshing and trueform (when
-installed), using ``../shared/bench/remesh_peers.py`` (``--plugin`` mode) so every peer is measured the
-same way. The peers' "+interp" column (closest point + barycentric post-pass) is added to their time
-for the like-for-like "with interpolation" comparison.
+Every case runs both remeshers in the same process, interleaved (radmesh, gpytoolbox, radmesh, ...), with
+2 iterations at h = mult x the mean input edge length, on the whole mesh and on a partial selection (the
+upper 60 % of the mesh in y). radmesh carries 8 attribute channels inside its call (included in its
+time); gpytoolbox gets the unselected vertices as fixed ``feature`` vertices (which keeps every face among
+them) and carries no attributes, so the "+interp" ratio adds the closest-point + barycentric post-pass that
+transferring those attributes would cost it (``benchlib.interpolate_attributes``).
 
-It also measures the numba compile time of the first call in a fresh process with an empty cache, and
-the first call of a second fresh process that reuses that cache (``cache=True``).
+Columns: CPU seconds (process time, median of the repeats: robust to the other tenants of a shared box,
+unlike wall time); the ratio of radmesh's CPU time to gpytoolbox's, without and with that post-pass; FQ =
+4 sqrt(3) A / (l1^2 + l2^2 + l3^2): its mean over the faces inside the selection (faces with a selected
+vertex, the region both remeshers may change), and its minimum over the faces each remesher created or
+changed (radmesh: a new face or a face with a moved corner; gpytoolbox: any face with a non-feature
+vertex), with the number of those below 0.5. The goal per row: ratio <= 0.2, FQ mean >= gpytoolbox's,
+min FQ >= 0.5.
+
+It also measures the numba compile time of the first call in a fresh process with an empty cache, and the
+first call of a second fresh process that reuses that cache (``cache=True``).
 
 usage:
-  python bench/remesh_bench.py                 # spot_18k/58k_stretch + spheres, h = 1x and 0.5x
-  python bench/remesh_bench.py --quick         # spot_18k_stretch only, h = 1x, 3 repeats
+  python bench/remesh_bench.py                 # the 3 meshes x h in {0.5, 0.6, 1} x {whole, upper 60 %}
+  python bench/remesh_bench.py --quick         # spot_18k_stretch only
 Environment: RADMESH_SHARED (default: <repo>/../shared).
 """
 from __future__ import annotations
@@ -33,15 +42,8 @@ SHARED = Path(os.environ.get("RADMESH_SHARED", REPO.parent / "shared"))
 sys.path.insert(0, str(SHARED / "bench"))
 
 N_ATTR = 8
-
-
-def plugin(V, F, h, iterations):
-    """remesh_peers.py plugin: remesh with 8 attribute channels carried (included in the time)."""
-    from radmesh.remesh import remesh
-    A = np.random.default_rng(0).random((len(V), N_ATTR))
-    r = remesh(V, F, h, iterations=iterations, attributes=A)
-    return r.vertices, r.faces
-
+MESHES = ["spot_18k_stretch", "spot_58k_stretch", "sphere_58k"]
+MULTS = [0.5, 0.6, 1.0]
 
 _COLD = r"""
 import time, sys
@@ -70,61 +72,113 @@ def compile_times(mesh):
     return out
 
 
+def face_quality(V, F):
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    s = ((b - a) ** 2).sum(1) + ((c - b) ** 2).sum(1) + ((a - c) ** 2).sum(1)
+    return 2 * np.sqrt(3) * area2 / s
+
+
+def run_case(V, F, h, sel, attrs, repeats):
+    """Interleaved timing and scores of both remeshers on one case; returns a dict row."""
+    import benchlib as B
+    import gpytoolbox as gpy
+
+    from radmesh.remesh import remesh
+    full = bool(sel.all())
+    feat = np.nonzero(~sel)[0].astype(np.int64)
+
+    def ours():
+        return remesh(V, F, h, iterations=2, selection=None if full else sel, attributes=attrs)
+
+    def theirs():
+        return gpy.remesh_botsch(V, F, i=2, h=h, project=True, feature=feat)
+
+    r, (U, G) = ours(), theirs()  # warm-up
+    t = {"radmesh": [], "gpytoolbox": []}
+    for _ in range(repeats):
+        for name, fn in (("radmesh", ours), ("gpytoolbox", theirs)):
+            c0 = time.process_time()
+            out = fn()
+            t[name].append(time.process_time() - c0)
+            if name == "radmesh":
+                r = out
+            else:
+                U, G = out
+    ti = []
+    for _ in range(3):
+        c0 = time.process_time()
+        B.interpolate_attributes(V, F, attrs, np.asarray(U, np.float64))
+        ti.append(time.process_time() - c0)
+    G = np.asarray(G, np.int64)
+    U = np.asarray(U, np.float64)
+    q = face_quality(r.vertices, r.faces)
+    inside = r.selection[r.faces].any(1)
+    changed = (r.face_origin < 0) | (r.vertex_origin[r.faces] < 0).any(1)
+    qg = face_quality(U, G)
+    free_g = (G >= len(feat)).any(1)  # gpytoolbox lists the feature vertices first
+    med = {k: float(np.median(v)) for k, v in t.items()}
+    interp = float(np.median(ti))
+    return dict(cpu_s=med["radmesh"], gpy_cpu_s=med["gpytoolbox"], gpy_interp_s=interp,
+                ratio=med["radmesh"] / med["gpytoolbox"],
+                ratio_interp=med["radmesh"] / (med["gpytoolbox"] + interp),
+                nF=len(r.faces), gpy_nF=len(G),
+                fq_mean_in=float(q[inside].mean()), gpy_fq_mean_in=float(qg[free_g].mean()),
+                fq_min_changed=float(q[changed].min()), n_below_changed=int((q[changed] < 0.5).sum()),
+                gpy_fq_min_changed=float(qg[free_g].min()), gpy_n_below=int((qg[free_g] < 0.5).sum()))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--peers", default="gpytoolbox,pymeshlab,trueform")
-    ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--quick", action="store_true", help="spot_18k_stretch only")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-compile", action="store_true", help="skip the numba compile-time measurement")
     ap.add_argument("--out", default=None, help="write the rows as JSON here")
     a = ap.parse_args()
-    import remesh_peers as RP
+    import benchlib as B
 
-    meshes = ["spot_18k_stretch", "spot_58k_stretch", "sphere_18k", "sphere_58k"]
-    mults = [1.0, 0.5]
-    repeats = a.repeats or 5
-    if a.quick:
-        meshes, mults, repeats = ["spot_18k_stretch"], [1.0], a.repeats or 3
-    paths = [str(SHARED / "bench" / "meshes" / f"{m}.obj") for m in meshes]
-
-    ct = compile_times(paths[0])
-    peers = ["plugin"] + [p for p in a.peers.split(",") if p]
-    rows, skipped, _ = RP.bench(paths, peers, mults, 2, repeats, 1, 20000,
-                                plugin=f"{Path(__file__).resolve()}:plugin", log=lambda *x: None)
+    meshes = MESHES[:1] if a.quick else MESHES
+    paths = {m: SHARED / "bench" / "meshes" / f"{m}.obj" for m in meshes}
+    ct = None if a.no_compile else compile_times(paths[meshes[0]])
+    rows = []
+    rng = np.random.default_rng(0)
+    for m in meshes:
+        V, F = B.load_mesh(str(paths[m]))
+        h0 = B.mean_edge_length(V, F)
+        attrs = rng.random((len(V), N_ATTR))
+        for part in (False, True):
+            sel = V[:, 1] >= np.quantile(V[:, 1], 0.4) if part else np.ones(len(V), bool)
+            for mult in MULTS:
+                row = dict(mesh=m, selection="upper 60%" if part else "all", h_mult=mult)
+                row.update(run_case(V, F, mult * h0, sel, attrs, a.repeats))
+                rows.append(row)
+                print(f"  {m} {row['selection']} h={mult}: ratio {row['ratio']:.3f}", file=sys.stderr)
     if a.out:
         with open(a.out, "w") as f:
-            json.dump(dict(rows=rows, skipped=skipped, compile=ct), f, indent=1, default=str)
+            json.dump(dict(rows=rows, compile=ct), f, indent=1)
 
-    print(f"numba: first call with an empty cache {ct['empty cache'][1]:.2f} s "
-          f"(import {ct['empty cache'][0]:.2f} s, second call {ct['empty cache'][2]:.3f} s); "
-          f"fresh process with the cache: first call {ct['cached'][1]:.3f} s "
-          f"(import {ct['cached'][0]:.2f} s)")
-    if skipped:
-        print("skipped: " + "; ".join(f"{k} ({v})" for k, v in skipped.items()))
-    print()
-    print("| mesh | h× | remesher | wall s (median) | cpu s | with interp s | vs gpytoolbox (cpu, w/ interp) "
-          "| F out | FQ mean | FQ min | FQ<0.5 | χ ok | vert dist |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for mesh in meshes:
-        for mult in mults:
-            sub = [r for r in rows if r["mesh"] == f"{mesh}.obj" and r["h_mult"] == mult and "error" not in r]
-            ref = next((r for r in sub if r["peer"] == "gpytoolbox"), None)
-
-            def with_interp(r, key):
-                t = r[key]["median"] if key in r else r["total_s"]["median"]
-                return t if r["peer"] == "plugin" else t + r["interp_s"]["median"]
-
-            for r in sub:
-                name = "radmesh" if r["peer"] == "plugin" else r["peer"]
-                wi = with_interp(r, "cpu_s")
-                ratio = f"{wi / with_interp(ref, 'cpu_s'):.2f}×" if ref else "—"
-                print(f"| {mesh} | {mult} | {name} | {r['total_s']['median']:.3f} | {r['cpu_s']['median']:.3f} | "
-                      f"{with_interp(r, 'total_s'):.3f} | {ratio} | {r['nF']} | {r['fq_mean']:.4f} | "
-                      f"{r['fq_min']:.3f} | {r['frac_fq_lt_0p5']:.4f} | "
-                      f"{'yes' if r['watertight'] and r['euler_characteristic'] == 2 else 'NO'} | "
-                      f"{r['vert_dist_max']:.1e} |")
-    print("\nwall = numpy in -> numpy out; cpu = process CPU time (robust to the other tenants of a shared box); "
-          "'with interp' adds the peers' closest-point + 8-channel barycentric post-pass (radmesh does it "
-          "inside the call); the ratio uses CPU times.")
+    if ct:
+        print(f"numba: first call with an empty cache {ct['empty cache'][1]:.2f} s "
+              f"(import {ct['empty cache'][0]:.2f} s, second call {ct['empty cache'][2]:.3f} s); "
+              f"fresh process with the cache: first call {ct['cached'][1]:.3f} s "
+              f"(import {ct['cached'][0]:.2f} s)")
+    print(f"load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
+          f"{a.repeats} interleaved repeats per case after a warm-up\n")
+    print("| mesh | selection | h× | radmesh cpu s | gpytoolbox cpu s | ratio | ratio vs gpy+interp "
+          "| F out (gpy) | FQ mean in sel (gpy) | FQ min changed (gpy) | changed <0.5 (gpy) | goal |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        ok = [r["ratio"] <= 0.2, r["fq_mean_in"] >= r["gpy_fq_mean_in"], r["fq_min_changed"] >= 0.5]
+        goal = "yes" if all(ok) else "NO: " + ", ".join(
+            n for n, o in zip(("time", "FQ mean", "FQ min"), ok) if not o)
+        print(f"| {r['mesh']} | {r['selection']} | {r['h_mult']} | {r['cpu_s']:.3f} | {r['gpy_cpu_s']:.3f} | "
+              f"{r['ratio']:.3f}× | {r['ratio_interp']:.3f}× | {r['nF']} ({r['gpy_nF']}) | "
+              f"{r['fq_mean_in']:.4f} ({r['gpy_fq_mean_in']:.4f}) | {r['fq_min_changed']:.3f} "
+              f"({r['gpy_fq_min_changed']:.3f}) | {r['n_below_changed']} ({r['gpy_n_below']}) | {goal} |")
+    print("\nratio = radmesh CPU time (with 8 attribute channels carried) / gpytoolbox CPU time; 'vs gpy+interp' "
+          "adds to gpytoolbox the closest-point + barycentric post-pass that carrying those channels would cost "
+          "it. 'in sel' = faces with a selected vertex; 'changed' = faces the remesher created or changed "
+          "(gpytoolbox: faces with a non-feature vertex).")
 
 
 if __name__ == "__main__":
