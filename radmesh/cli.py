@@ -41,6 +41,11 @@ def _run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None, help="a TOML/JSON config file (applied over the preset)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="dotted override, e.g. --set deform.lam=6 (repeatable)")
+    from radmesh.config import ABLATIONS
+
+    p.add_argument("--ablation", choices=sorted(ABLATIONS), default=None,
+                   help="run one of the paper's ablations (the fields each sets are in the README's config "
+                        "table); applied over the other options and recorded in config.json")
     p.add_argument("--out", required=True, help="run folder to write")
     _common_flags(p)
 
@@ -62,6 +67,7 @@ def _build_config(a: argparse.Namespace, has_selection: bool):
              "epochs": a.epochs, "seed": a.seed, "device": a.device}
     ov = list(a.overrides) + [f"{k}={v}" for k, v in flags.items() if v is not None]
     cfg = cfg.with_overrides(ov) if ov else cfg
+    cfg = cfg.with_ablation(getattr(a, "ablation", None))
     cfg.validate()
     if cfg.guidance.kind == "target" and not cfg.guidance.target:
         from radmesh.errors import ConfigError

@@ -45,7 +45,7 @@ def eval_main(argv: list[str]) -> int:
     """Entry point of ``radmesh eval``. Returns the exit status (0 ok, 2 bad input/unreadable run)."""
     args = _parser().parse_args(argv)
     from radmesh.evaluate.batch import batch_table
-    from radmesh.evaluate.report import evaluate, jsonable
+    from radmesh.evaluate.report import ablation_sheet_for, evaluate, jsonable
 
     if args.samples <= 0:
         print("radmesh eval: --samples must be a positive integer", file=sys.stderr)
@@ -78,6 +78,8 @@ def eval_main(argv: list[str]) -> int:
             print(json.dumps(jsonable(results[0])))
         return 0
     table = batch_table(results, Path(args.out) if args.out else Path("."))
+    # runs that differ only by ablation also get the paper's side-by-side ablation figure
+    sheet = None if args.no_pictures else ablation_sheet_for(results, Path(args.out) if args.out else Path("."))
     mean = table["rows"][-1]
     if args.json:
         fq_min = [r["fq_min"] for r in results if r.get("fq_min") is not None]
@@ -85,11 +87,13 @@ def eval_main(argv: list[str]) -> int:
             "fq_mean": mean["FQ"], "fq_min": min(fq_min) if fq_min else None, "faces": mean["#F"],
             "vertices": sum(r["vertices"] for r in results) / len(results), "clip_score": mean["CLIP"],
             "vqa_score": mean["VQA"], "table_csv": table["csv"], "table_md": table["md"],
-            "rows": table["rows"][:-1], "runs": results})))
+            "rows": table["rows"][:-1], "ablation_sheet": sheet, "runs": results})))
     else:
         print()
         print(table["markdown"])
         print(f"table: {table['csv']}  {table['md']}")
+        if sheet:
+            print(f"ablation sheet: {sheet}")
     return 2 if failed else 0
 
 

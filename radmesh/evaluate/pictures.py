@@ -89,6 +89,57 @@ def evolution_strip(states, path=None, *, azimuth: float = 45.0, elevation: floa
     return strip
 
 
+#: Height in pixels of the ablation sheet's header (run name, FQ and #F above each column).
+ABLATION_HEADER = 28
+
+
+def ablation_sheet(runs, path=None, *, n: int = 4, elevation: float = 20.0, resolution: int = 192,
+                   pad: int = 4) -> np.ndarray:
+    """Side-by-side turntables of runs that differ only by ablation, the layout of the paper's
+    ablation figures: one column per run, ``n`` views (azimuths evenly spaced) down each column,
+    under a white header with the run's name, FQ and #F.
+
+    Parameters
+    ----------
+    runs : list of ``(label, vertices (V,3), faces (F,3), fq_mean, faces_count)``; ``fq_mean`` may
+        be None (written "n/a").
+    path : PNG to write (atomically), or None.
+    n, elevation, resolution : views per column, their elevation (degrees) and panel side (px).
+    pad : white pixels between panels.
+
+    Returns
+    -------
+    (HEADER + n·(resolution + pad), k·resolution + (k−1)·pad, 3) uint8 for k runs
+    (``ABLATION_HEADER`` = 28 px of header). The cameras frame the union of all meshes, so sizes
+    compare directly.
+
+    Example
+    -------
+    >>> import trimesh
+    >>> s = trimesh.creation.icosphere(1)
+    >>> ablation_sheet([("full", s.vertices, s.faces, 0.9, 80), ("no_scale", s.vertices, s.faces, 0.8, 80)],
+    ...                n=2, resolution=32).shape
+    (100, 68, 3)
+    """
+    if not runs:
+        raise RunError("an ablation sheet needs at least one run")
+    c, d = framing(np.concatenate([np.asarray(r[1], float) for r in runs]))
+    cams = orbit_cameras([elevation], np.arange(n) * 360.0 / n, distance=d, center=c)
+    cols, heads = [], []
+    for label, V, F, fq, nf in runs:
+        cols.append(shade_views(V, F, cams, resolution=resolution))
+        fq_text = "n/a" if fq is None else f"{float(fq):.3f}"
+        head = np.full((ABLATION_HEADER, resolution, 3), 255, np.uint8)
+        heads.append(_label(head, f"{label}\nFQ {fq_text}  #F {int(nf)}"))
+    panels = np.stack([cols[k][r] for r in range(n) for k in range(len(runs))])
+    grid = tile(panels, len(runs), pad=pad)
+    header = tile(np.stack(heads), len(runs), pad=pad)
+    sheet = np.concatenate([header, np.full((pad, grid.shape[1], 3), 255, np.uint8), grid])
+    if path is not None:
+        _save_png(path, sheet)
+    return sheet
+
+
 def plot_log(log: dict[str, np.ndarray], path) -> Path:
     """Loss (total and per term) and face count against epoch from ``log.csv`` columns; remesh epochs
     marked. Writes a PNG (matplotlib, Agg backend) and returns its path."""

@@ -270,6 +270,82 @@ def evaluate(path, **kw) -> dict:
     return evaluate_mesh(p, **kw)
 
 
+def ablation_labels(configs: list[dict]) -> list[str] | None:
+    """If the run configs (``config.json`` dicts) differ only by their ablation, the label of each
+    (its ablation name, or ``"full"`` for the paper's method), else None.
+
+    "Only by ablation": with every field that one of the named ablations sets removed (and the
+    ``ablation`` record itself), the configs are equal; at least one run names an ablation.
+
+    Example
+    -------
+    >>> from radmesh.config import RunConfig
+    >>> c = RunConfig.preset("local")
+    >>> ablation_labels([c.to_dict(), c.with_ablation("no_scale").to_dict()])
+    ['full', 'no_scale']
+    >>> ablation_labels([c.to_dict(), c.with_overrides(["seed=4"]).with_ablation("no_scale").to_dict()]) is None
+    True
+    """
+    from radmesh.config import ABLATIONS, RunConfig
+    from radmesh.errors import ConfigError
+
+    if len(configs) < 2:
+        return None
+    try:
+        cfgs = [RunConfig.from_dict(c) for c in configs]
+    except ConfigError:
+        return None
+    names = [c.ablation for c in cfgs]
+    if all(n is None for n in names):
+        return None
+    touched = {"ablation"} | {k for n in names if n is not None for k in ABLATIONS[n]}
+
+    def rest(c) -> dict:
+        flat: dict = {}
+
+        def walk(d: dict, prefix: str) -> None:
+            for k, v in d.items():
+                if isinstance(v, dict):
+                    walk(v, f"{prefix}{k}.")
+                elif f"{prefix}{k}" not in touched:
+                    flat[f"{prefix}{k}"] = v
+
+        walk(c.to_dict(), "")
+        return flat
+
+    first = rest(cfgs[0])
+    if any(rest(c) != first for c in cfgs[1:]):
+        return None
+    return [n if n is not None else "full" for n in names]
+
+
+def ablation_sheet_for(results: list[dict], out_dir) -> str | None:
+    """Write ``ablation_sheet.png`` into ``out_dir`` when ``results`` (from :func:`evaluate`) are
+    runs that differ only by ablation (:func:`ablation_labels`): their final meshes side by side
+    as turntables with FQ and #F (:func:`radmesh.evaluate.pictures.ablation_sheet`). Returns the
+    path, or None when the runs are not such a set."""
+    from radmesh.evaluate.pictures import ablation_sheet
+
+    if len(results) < 2 or any(r.get("kind") != "run" for r in results):
+        return None
+    recs = [load_run_dir(r["path"]) for r in results]
+    labels = ablation_labels([rec.config for rec in recs])
+    if labels is None:
+        return None
+    runs = []
+    for label, rec, r in zip(labels, recs, results):
+        if rec.final is not None:
+            V, F = _final_in_run_frame(rec)[0], rec.final.faces
+        elif rec.snapshots:
+            V, F = rec.snapshots[-1].vertices, rec.snapshots[-1].faces
+        else:
+            return None
+        runs.append((label, V, F, r.get("fq_mean"), len(F)))
+    path = Path(out_dir) / "ablation_sheet.png"
+    ablation_sheet(runs, path)
+    return str(path)
+
+
 def _fmt(v, nd=4) -> str:
     if v is None:
         return "n/a"
