@@ -21,6 +21,8 @@ require("diffusers", "the [text] extra (diffusers) is not installed on this mach
 require("accelerate", "the [text] extra (accelerate) is not installed on this machine")
 
 from radmesh.errors import ConfigError  # noqa: E402
+
+META = torch.device("meta")
 from radmesh.guidance import hub, make_guidance  # noqa: E402
 from radmesh.guidance.csd import CSDConfig, CSDGuidance  # noqa: E402
 from radmesh.guidance.offload import check_offload, offload_models, parse_offload  # noqa: E402
@@ -208,3 +210,41 @@ def test_text_guidance_path_prints_no_image_processor_warning():
 
     expect = "CLIPImageProcessor" if is_torchvision_available() else "CLIPImageProcessorPil"
     assert r.stdout.strip().splitlines()[-1] == expect
+
+
+# --------------------------------------------------------------------------------------------
+# no host read-back inside a loss
+# --------------------------------------------------------------------------------------------
+
+def test_csd_and_sds_losses_run_on_meta_tensors_without_reading_back():
+    """On the meta device any host read-back raises, so a full loss + backward there shows that a
+    loss on a GPU never waits for the device; the logged terms are read only when asked for."""
+    u1, u2 = (u.to(META) for u in _unets())
+    g = torch.Generator().manual_seed(0)
+    emb = (torch.randn(1, 77, 32, generator=g), torch.randn(1, 77, 32, generator=g))
+    guid = CSDGuidance(stage1_unet=u1, stage1_scheduler=_if_scheduler(1.5), stage2_unet=u2,
+                       stage2_scheduler=_if_scheduler(1.0), text_embeddings=emb, device=META,
+                       config=CSDConfig(stage2_schedule="1.0", resize_to=None, stage2_size=32))
+    x = torch.empty(2, 3, 32, 32, device=META, requires_grad=True)
+    loss = guid.loss(x, epoch=1)
+    loss.backward()
+    assert loss.device == META and x.grad.shape == x.shape
+    assert set(guid._terms) == {"stage1", "stage2"}
+    with pytest.raises(RuntimeError):
+        guid.last_terms  # reading them back is what cannot happen on meta
+
+    sd = make_tiny_sd(seed=0)
+    sguid = make_guidance("sds", prompt="a cow", pipeline=sd, device="meta", sd_resolution=64, resize_to=None,
+                          text_embeddings=(torch.randn(1, 77, 32), torch.randn(1, 77, 32)))
+    y = torch.empty(1, 3, 64, 64, device=META, requires_grad=True)
+    sguid.loss(y, epoch=1).backward()
+    assert y.grad.device == META
+
+
+def test_logged_terms_are_floats_read_after_the_loss():
+    guid = _csd(*_unets())
+    loss, _ = _loss_and_grad(guid)
+    assert all(isinstance(v, torch.Tensor) for v in guid._terms.values())  # not read back yet
+    terms = guid.last_terms
+    assert all(type(v) is float for v in terms.values())
+    assert sum(terms.values()) == pytest.approx(float(loss), rel=1e-6)

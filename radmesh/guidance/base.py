@@ -12,6 +12,7 @@ A guidance turns a batch of renders into a scalar whose gradient drives the geom
 
 from __future__ import annotations
 
+import contextlib
 import math
 from abc import ABC, abstractmethod
 from typing import Any
@@ -31,7 +32,9 @@ class Guidance(ABC):
     """Base class: one supervision signal behind a fixed interface.
 
     Subclasses implement :meth:`loss`. ``last_terms`` holds the (weighted) per-term values of the last
-    ``loss`` call as plain floats, for logging; they sum to the returned loss's value.
+    ``loss`` call as plain floats, for logging; they sum to the returned loss's value. A subclass may
+    assign 0-dim tensors: they are read back only when ``last_terms`` is read, so computing a loss
+    on a GPU does not wait for the device in the middle of the loss.
     """
 
     kind: str = "base"
@@ -41,7 +44,20 @@ class Guidance(ABC):
         self.seed = int(seed)
         self.generator = torch.Generator(device="cpu")
         self.generator.manual_seed(self.seed)
-        self.last_terms: dict[str, float] = {}
+        self.last_terms = {}
+
+    @property
+    def last_terms(self) -> dict[str, float]:
+        """The weighted per-term values of the last ``loss`` call, as floats."""
+        terms = self._terms
+        if any(isinstance(v, torch.Tensor) for v in terms.values()):
+            terms = {k: float(v) for k, v in terms.items()}
+            self._terms = terms
+        return dict(terms)
+
+    @last_terms.setter
+    def last_terms(self, terms: dict[str, Any]) -> None:
+        self._terms = {k: (v.detach() if isinstance(v, torch.Tensor) else float(v)) for k, v in dict(terms).items()}
 
     @abstractmethod
     def loss(self, images: torch.Tensor, *, epoch: int, cameras: Any, lights: Any = None,
@@ -123,6 +139,14 @@ def add_noise(x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor, alphas_cum
 def cfg(eps_cond: torch.Tensor, eps_uncond: torch.Tensor, scale: float) -> torch.Tensor:
     """Classifier-free guidance in the paper's form ``ε_c + s·(ε_c − ε_u)`` (= standard form at s+1)."""
     return eps_cond + scale * (eps_cond - eps_uncond)
+
+
+def no_autocast(device: torch.device):
+    """A context that turns autocast off for ``device`` (a null context on device types that have
+    no autocast, such as meta), so the UNets run in the guidance's own dtype."""
+    if torch.amp.is_autocast_available(device.type):
+        return torch.autocast(device_type=device.type, enabled=False)
+    return contextlib.nullcontext()
 
 
 def sds_loss(x: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:

@@ -40,7 +40,7 @@ import torch.nn.functional as Fn
 from radmesh.errors import ConfigError, GuidanceUnavailable
 from radmesh.guidance import hub
 from radmesh.guidance.base import (Guidance, add_noise, cfg, check_grad_clip, check_images, finalize_grad,
-                                   resolve_device, resolve_dtype, sample_noise, sample_timesteps, sds_loss,
+                                   no_autocast, resolve_device, resolve_dtype, sample_noise, sample_timesteps, sds_loss,
                                    step_range)
 from radmesh.guidance.offload import OffloadedModels, check_offload, offload_models, parse_offload
 from radmesh.schedule import Schedule
@@ -136,7 +136,7 @@ class CSDGuidance(Guidance):
         if class_labels is not None:
             kw["class_labels"] = torch.cat([class_labels, class_labels]).to(self.device)
         try:
-            with torch.autocast(device_type=self.device.type, enabled=False):
+            with no_autocast(self.device):
                 out = unet(inp, tt, encoder_hidden_states=emb, return_dict=False, **kw)[0]
         except torch.OutOfMemoryError as e:
             raise GuidanceUnavailable(hub.oom_message("csd", str(e), self.offload and self.offload.mode)) from e
@@ -198,7 +198,7 @@ class CSDGuidance(Guidance):
         g1 = self.stage1_gradient(z0.detach())
         l1 = self.config.stage1_weight * sds_loss(z0, g1)
         total = l1
-        terms = {"stage1": float(l1.detach())}
+        terms: dict[str, Any] = {"stage1": l1.detach()}
         w2 = float(self.weight2(int(epoch))) if self.has_stage2 else 0.0
         if w2 > 0:
             s2 = self.config.stage2_size
@@ -206,7 +206,7 @@ class CSDGuidance(Guidance):
             g2 = self.stage2_gradient(x0.detach(), z0.detach())
             l2 = w2 * sds_loss(x0, g2)
             total = total + l2
-            terms["stage2"] = float(l2.detach())
+            terms["stage2"] = l2.detach()
         else:
             terms["stage2"] = 0.0
         if self.offload is not None:

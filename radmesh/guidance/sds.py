@@ -25,7 +25,7 @@ import torch.nn.functional as Fn
 from radmesh.errors import ConfigError, GuidanceUnavailable
 from radmesh.guidance import hub
 from radmesh.guidance.base import (Guidance, add_noise, cfg, check_grad_clip, check_images, finalize_grad,
-                                   resolve_device, resolve_dtype, sample_noise, sample_timesteps, sds_loss,
+                                   no_autocast, resolve_device, resolve_dtype, sample_noise, sample_timesteps, sds_loss,
                                    step_range)
 from radmesh.guidance.offload import OffloadedModels, check_offload, offload_models, parse_offload
 
@@ -95,7 +95,7 @@ class SDSGuidance(Guidance):
         if tuple(x.shape[-2:]) != (n, n):
             x = Fn.interpolate(x, size=(n, n), mode="bilinear", align_corners=False)
         try:
-            with torch.autocast(device_type=self.device.type, enabled=False):
+            with no_autocast(self.device):
                 post = self.vae.encode((2.0 * x - 1.0).to(self.dtype)).latent_dist
         except torch.OutOfMemoryError as e:
             raise GuidanceUnavailable(hub.oom_message("sds", str(e), self._offload_mode)) from e
@@ -116,7 +116,7 @@ class SDSGuidance(Guidance):
         tt = torch.cat([t, t]).to(self.device)
         emb = torch.cat([self.cond.expand(B, -1, -1), self.uncond.expand(B, -1, -1)])
         try:
-            with torch.autocast(device_type=self.device.type, enabled=False):
+            with no_autocast(self.device):
                 out = self.unet(inp, tt, encoder_hidden_states=emb, return_dict=False)[0].float()
         except torch.OutOfMemoryError as e:
             raise GuidanceUnavailable(hub.oom_message("sds", str(e), self._offload_mode)) from e
@@ -138,7 +138,7 @@ class SDSGuidance(Guidance):
         z = self.encode(images)
         g = self.gradient(z.detach())
         loss = self.config.weight * sds_loss(z, g)
-        self.last_terms = {"sds": float(loss.detach())}
+        self.last_terms = {"sds": loss.detach()}
         return loss
 
 
