@@ -252,7 +252,7 @@ def test_guidance_that_cannot_run_on_the_workers_is_refused(inputs, ray_local, t
         'prompt = "a sphere with wings"', 'set = ["guidance.stage1_model=nobody/not-cached-IF"]']) + "\n")
     with pytest.raises(JobsError, match=r"job 1 \(wings\): guidance 'csd' cannot run on the workers"):
         run_batch(load_jobs(tmp_path / "jobs.toml"), BatchOptions(out=tmp_path / "o", quiet=True))
-    assert not any((tmp_path / "o").glob("wings-*"))
+    assert not any((tmp_path / "o").glob("wings-*")) and not (tmp_path / "o" / "batch.json").exists()
 
 
 # ------------------------------------------------------------------------- no Ray needed below

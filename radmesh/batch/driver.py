@@ -304,41 +304,47 @@ def run_batch(jobs: list[Job], options: BatchOptions, *,
     out = Path(opts.out)
     checked = validate_jobs(jobs)
     t_start = time.perf_counter()
+    overhead: dict[str, float] = {}
     with RunLock(out, command="radmesh batch " + str(out)):
         manifest = read_manifest(out)
         runs = manifest["runs"]
-        for j in jobs:
-            rec = runs.setdefault(j.id, {"status": "queued", "attempts": 0})
-            rec["job"] = j.to_dict()
         skipped = [j.id for j in jobs if run_finished(out / j.id) is not None]
         todo = [j for j in jobs if j.id not in skipped and j.id not in checked.doomed]
-        for jid, msg in checked.doomed.items():
-            runs[jid].update(status="failed", error=msg)
-            _log(out, jid, f"failed: {msg}")
-        for jid in skipped:
-            runs[jid]["status"] = "done"
-        for j in todo:
-            runs[j.id].update(status="queued", error=None)
-        write_manifest(out, manifest)
-        overhead: dict[str, float] = {}
-        if todo:
-            t = time.perf_counter()
-            own = _ray_init(ray, opts)
-            overhead["ray_start"] = time.perf_counter() - t
-            try:
+        own = False
+        try:
+            if todo:
+                t = time.perf_counter()
+                own = _ray_init(ray, opts)
+                overhead["ray_start"] = time.perf_counter() - t
                 gpus = _resources(ray, opts)
                 t = time.perf_counter()
                 _check_on_workers(ray, todo, checked, opts, gpus)
                 overhead["check"] = time.perf_counter() - t
+            ids = {j.id for j in jobs}
+            for jid, rec in runs.items():  # runs of an earlier jobs file that this one does not list
+                if jid not in ids and rec.get("status") in ("queued", "running"):
+                    rec["status"] = "unfinished"
+            for j in jobs:
+                rec = runs.setdefault(j.id, {"status": "queued", "attempts": 0})
+                rec["job"] = j.to_dict()
+            for jid, msg in checked.doomed.items():
+                runs[jid].update(status="failed", error=msg)
+                _log(out, jid, f"failed: {msg}")
+            for jid in skipped:
+                runs[jid]["status"] = "done"
+            for j in todo:
+                runs[j.id].update(status="queued", error=None)
+            write_manifest(out, manifest)
+            if todo:
                 _sweep(ray, todo, opts, gpus, manifest, monitor, overhead, checked.epochs)
-            finally:
-                if own:
-                    ray.shutdown()
+        finally:
+            if own:
+                ray.shutdown()
         from radmesh.batch.results import write_results
 
         files = write_results(out, manifest, vqa=opts.vqa, device=opts.eval_device)
         write_manifest(out, manifest)
-    counts = {"done": sum(r["status"] == "done" for r in runs.values() if r["job"]["id"] in {j.id for j in jobs}),
+    counts = {"done": sum(runs[j.id]["status"] == "done" for j in jobs),
               "failed": sum(runs[j.id]["status"] == "failed" for j in jobs), "skipped": len(skipped)}
     overhead["wall"] = time.perf_counter() - t_start
     if not opts.quiet:
