@@ -27,11 +27,12 @@ def check_manifold(F, n_vertices: int | None = None, *, oriented: bool = True) -
 
     Example
     -------
+    >>> import numpy as np
     >>> check_manifold(np.array([[0, 1, 2], [0, 2, 3]]))   # fine: returns None
-    >>> check_manifold(np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]]))
+    >>> check_manifold(np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]]))  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    radmesh.errors.MeshError: non-manifold mesh: 1 edge(s) are shared by more than two faces: (0, 1) ...
+    radmesh.errors.MeshError: non-manifold mesh: 1 edge(s) are shared by more than two faces: (0, 1); ...
     """
     F = as_faces(F)
     n = (int(F.max()) + 1 if F.size else 0) if n_vertices is None else int(n_vertices)

@@ -24,8 +24,8 @@ def face_quality(V, F):
     Example
     -------
     >>> V = np.array([[0., 0, 0], [1, 0, 0], [0.5, 3 ** 0.5 / 2, 0]])
-    >>> float(face_quality(V, np.array([[0, 1, 2]]))[0])  # doctest: +ELLIPSIS
-    1.0...
+    >>> round(float(face_quality(V, np.array([[0, 1, 2]]))[0]), 12)
+    1.0
     """
     if is_tensor(V):
         Ft = torch.as_tensor(F, device=V.device).long()

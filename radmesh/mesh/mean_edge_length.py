@@ -30,8 +30,8 @@ def mean_edge_length(V: Any, F: Any) -> float:
 
     Example
     -------
-    >>> mean_edge_length(np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]]))
-    1.138071187457698
+    >>> round(mean_edge_length(np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]])), 12)
+    1.138071187458
     """
     V = as_vertices(V)
     E = edges(as_faces(F, len(V)))
