@@ -195,3 +195,25 @@ def test_ablation_record_must_match_its_values():
         RunConfig.preset("local").with_ablation("noscale")
     assert RunConfig.preset("local").with_ablation(None) == RunConfig.preset("local")
     assert RunConfig.preset("local").ablation is None
+
+
+# ------------------------------------------------------------------ resume keeps an ablation
+@pytest.mark.parametrize("name", ["no_scale", "remesh_once", "adaptive"])
+def test_ablation_resume_equals_uninterrupted(tmp_path, name):
+    a = _target_run(tmp_path, "a", name, epochs=7, every=3)
+    while not a.done:
+        a.step()
+    b = _target_run(tmp_path, "b", name, epochs=7, every=3)
+    for _ in range(4):                          # past the remesh at epoch 3 (periodic schedules)
+        b.step()
+    b.save()
+    b.close()
+    b = Run.resume(tmp_path / "b")
+    assert b.epoch == 4 and b.config.ablation == name
+    while not b.done:
+        b.step()
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    assert a.remesh_count == b.remesh_count == (0 if name == "remesh_once" else 3)
+    if name == "no_scale":
+        assert torch.equal(b.q.detach()[:, 3:], torch.ones_like(b.q.detach()[:, 3:]))
