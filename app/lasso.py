@@ -125,7 +125,8 @@ def lasso_select(V: np.ndarray, F: np.ndarray, polygon: np.ndarray, cam: CameraV
 class LassoTool:
     """The lasso gesture as a pure state machine.
 
-    Feed it one sample per frame; it returns ``(polygon (M,2) float64, mode)`` on the frame the
+    Feed it one sample per frame (and :meth:`extend` it with the samples recorded between
+    frames); it returns ``(polygon (M,2) float64, mode)`` on the frame the
     button is released, with ``mode`` "add" (Ctrl) or "subtract" (Shift), else None.
 
     Example:
@@ -162,6 +163,16 @@ class LassoTool:
         if len(poly) < 3:
             return None
         return poly, mode
+
+    def extend(self, points: list[tuple[float, float]]) -> None:
+        """Append cursor samples recorded between frames (while the gesture is active), keeping
+        those at least ``min_step`` pixels from the previous point."""
+        if self.mode is None:
+            return
+        for p in points:
+            last = self.points[-1]
+            if np.hypot(p[0] - last[0], p[1] - last[1]) >= self.min_step:
+                self.points.append((float(p[0]), float(p[1])))
 
     def cancel(self) -> None:
         self.points = []

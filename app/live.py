@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from app.render_threads import lower_render_thread_priority
+from app.window import sleep_or_wait
 from radmesh.errors import RadmeshError
 
 
@@ -139,11 +140,15 @@ class LiveDisplay:
         self._scene_changed = True
 
     def _note_input(self, psim: Any) -> None:
-        """Remember when the user last moved or pressed anything (frames run at full rate then)."""
+        """Remember when the user last moved or pressed anything, or typed: frames run at full
+        rate then, and as long as a text field has the keyboard focus."""
         io = psim.GetIO()
         moved = psim.IsMousePosValid() and any(abs(float(d)) > 0.0 for d in io.MouseDelta)
-        if (moved or psim.IsAnyMouseDown() or io.MouseWheel != 0.0 or io.MouseWheelH != 0.0
-                or psim.IsAnyItemActive() or io.KeyCtrl or io.KeyShift or io.KeyAlt):
+        events = self.events is not None and self.events.events != self._events_seen
+        if self.events is not None:
+            self._events_seen = self.events.events
+        if (moved or events or psim.IsAnyMouseDown() or io.MouseWheel != 0.0 or io.MouseWheelH != 0.0
+                or psim.IsAnyItemActive() or io.WantTextInput or io.KeyCtrl or io.KeyShift or io.KeyAlt):
             self._input_t = time.perf_counter()
 
     @property
@@ -155,6 +160,17 @@ class LiveDisplay:
     def stepping(self) -> bool:
         """A run is stepping (alive and not paused)."""
         return self.worker is not None and self.worker.alive and not self.worker.paused
+
+    @property
+    def idle(self) -> bool:
+        """Nothing moves: no run steps, no recent input, no gesture, nothing waiting to be shown."""
+        return (not self.stepping and not self.interacting and not self.lasso.active
+                and self._pending is None and not self._renders_dirty)
+
+    def _data_waiting(self) -> bool:
+        """The worker has queued updates (or ended) since the last frame drained it."""
+        w = self.worker
+        return w is not None and (not w.updates.empty() or w.alive != self._worker_alive)
 
     def frame_period(self) -> float:
         """Seconds from one frame's start to the next (see :class:`ViewerOptions`)."""
@@ -208,7 +224,30 @@ class LiveDisplay:
             t0 = time.perf_counter()
             self.tick()
             k += 1
-            time.sleep(max(0.002, self.frame_period() - (time.perf_counter() - t0)))
+            self.wake_reason = self._wait_for_next_frame(t0, until)
+            self.wakes[self.wake_reason] = self.wakes.get(self.wake_reason, 0) + 1
         if until is None or ps.window_requests_close():
             self._stop_worker()
         return k
+
+    def _wait_for_next_frame(self, t0: float, until: Any = None) -> str:
+        """Sleep until the next frame is due; returns why it is: ``"period"`` (the paced rate),
+        ``"input"`` (a window event woke it), ``"data"`` (the worker queued updates or ended),
+        ``"until"`` (the loop's ``until()`` came true) or ``"tick"`` (idle: the low fixed tick). While the user interacts the period is fixed (full
+        rate); otherwise any input ends the wait at once."""
+        self._worker_alive = self.worker is not None and self.worker.alive
+        if self.interacting:
+            time.sleep(max(0.002, self.frame_period() - (time.perf_counter() - t0)))
+            return "period"
+        idle = self.idle
+        end = t0 + (1.0 / self.opt.idle_fps if idle else self.frame_period())
+        while True:
+            left = end - time.perf_counter()
+            if left <= 0:
+                return "tick" if idle else "period"
+            if sleep_or_wait(self.events, min(left, 0.05)):
+                return "input"
+            if idle and self._data_waiting():
+                return "data"
+            if idle and until is not None and until():
+                return "until"

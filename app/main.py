@@ -36,7 +36,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--frame-budget", type=float, default=0.07,
                    help="while a run steps and you don't interact, draw frames for at most this fraction of the "
                         "time (default 0.07: polyscope holds the GIL while it draws; software GL ends up 3-5 fps)")
-    p.add_argument("--window", default="960x600", help="window size WxH (default 960x600; software GL is fill-bound)")
+    p.add_argument("--window", default=None, metavar="WxH",
+                   help="window size (default: 80%% of the primary monitor on a GPU; 960x600 under software GL, "
+                        "which is fill-bound, or when the monitor is unknown)")
     p.add_argument("--refresh-ms", type=float, default=0.0,
                    help="while a run streams, update the shown mesh at most every this many ms (default 0: every "
                         "epoch, or as often as re-drawing within 4%% of the time allows)")
@@ -77,14 +79,21 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from app.viewer import Viewer, ViewerOptions
 
-    try:
-        import polyscope as ps
+    import polyscope as ps
 
-        w, h = (int(x) for x in a.window.lower().split("x"))
-        ps.set_window_size(w, h)
-    except ValueError:
-        print(f"radmesh-viewer: --window must look like 960x600, got {a.window!r}", file=sys.stderr)
-        return 2
+    from app.window import default_window_size, gl_renderer, primary_monitor_size
+
+    if a.window is None:
+        w, h = default_window_size(gl_renderer(), primary_monitor_size())
+    else:
+        try:
+            w, h = (int(x) for x in a.window.lower().split("x"))
+            if w < 1 or h < 1:
+                raise ValueError
+        except ValueError:
+            print(f"radmesh-viewer: --window must look like 960x600, got {a.window!r}", file=sys.stderr)
+            return 2
+    ps.set_window_size(w, h)
     try:
         opts = ViewerOptions(fps=a.fps, fps_running=a.fps_running, frame_budget=a.frame_budget,
                              mesh_refresh_s=a.refresh_ms / 1e3, **({"worker": a.worker} if a.worker else {}))

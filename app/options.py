@@ -11,9 +11,12 @@ class ViewerOptions:
     """Viewer settings.
 
     Frame pacing (polyscope holds the GIL, and software GL a core, for every frame it draws):
-    ``fps`` caps the frame rate while no run steps. While one steps, ``fps_running`` caps it when
-    the user interacts (mouse, wheel, keys or an active widget within the last ``interact_s``
-    seconds); otherwise frames are spaced so drawing them takes at most ``frame_budget`` of the
+    ``fps`` caps the frame rate while no run steps. Idle (no run steps, no input within
+    ``interact_s``, nothing new to show) the viewer draws only on input, a window event or new data
+    from the worker, and otherwise ``idle_fps`` frames a second: on the GLFW backend it sleeps in
+    GLFW's event wait, so input wakes it at once. While a run steps, ``fps_running`` caps the
+    rate when the user interacts (mouse, wheel, keys, an active widget or a focused text field
+    within the last ``interact_s`` seconds); otherwise frames are spaced so drawing them takes at most ``frame_budget`` of the
     wall time (the draw cost of a still frame is measured by :meth:`Viewer.tick`), but never fewer
     than ``min_fps_running`` a second (nor more than ``fps_running``). On a GPU that is ``fps_running``; under llvmpipe 3-5 fps.
 
@@ -41,6 +44,7 @@ class ViewerOptions:
     a process worker is terminated."""
 
     fps: float = 30.0
+    idle_fps: float = 1.0
     fps_running: float = 30.0
     frame_budget: float = 0.07
     min_fps_running: float = 3.0
@@ -58,8 +62,8 @@ class ViewerOptions:
     default_mesh: Path = field(default_factory=lambda: Path(__file__).resolve().parent.parent / "assets" / "spot.obj")
 
     def __post_init__(self) -> None:
-        if self.fps <= 0 or self.fps_running <= 0 or self.min_fps_running <= 0:
-            raise ValueError("fps, fps_running and min_fps_running must be positive")
+        if self.fps <= 0 or self.fps_running <= 0 or self.min_fps_running <= 0 or self.idle_fps <= 0:
+            raise ValueError("fps, fps_running, min_fps_running and idle_fps must be positive")
         if not 0 < self.frame_budget <= 1:
             raise ValueError("frame_budget must be in (0, 1]")
         if self.interact_s < 0:

@@ -30,6 +30,7 @@ from app.panels import Panels
 from app.render_threads import lower_render_thread_priority
 from app.scene import CORR, LAYER_SELECTION, MESH
 from app.selection_ops import grow_geodesic
+from app.window import WindowEvents
 from radmesh.errors import RadmeshError
 from radmesh.selection import grow_selection
 from radmesh.session import RunWorker, Session
@@ -128,6 +129,11 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.still_cost = 0.0                 # measured seconds of a still frame (median)
         self.change_cost = 0.0                # measured extra seconds of a frame that re-renders
         self._input_t = -1e9                  # when the user last gave input
+        self.events: WindowEvents | None = None   # GLFW's event stream (None under EGL)
+        self._events_seen = 0                 # events.events at the last frame
+        self._worker_alive = False            # worker.alive when the loop last drew
+        self.wake_reason = ""                 # why the loop drew its latest frame
+        self.wakes: dict[str, int] = {}       # ... counted per reason
         self._streaming = False               # a run streams (ground shadow suspended)
         self.reniced: list[int] = []          # software-GL threads whose priority was lowered
         self._old_switch: float | None = None  # sys.getswitchinterval() before attach
@@ -483,12 +489,20 @@ class Viewer(Panels, LayersView, LiveDisplay):
 
     def _handle_mouse(self, psim: Any) -> None:
         io = psim.GetIO()
+        # the cursor path between frames, at the event rate (GLFW), with the left button's state
+        drag = [(x, y) for x, y, down in (self.events.take_trail() if self.events is not None else []) if down]
         if not psim.IsMousePosValid():
             return
         pos = tuple(io.MousePos)
+        was_active = self.lasso.active
+        if was_active and drag:
+            self.lasso.extend(drag)
+            pos = drag[-1]                               # the latest sample, not imgui's merged one
         over_ui = bool(io.WantCaptureMouse) and not self.lasso.active
         res = self.lasso.feed(pos, bool(psim.IsMouseDown(0)), ctrl=bool(io.KeyCtrl), shift=bool(io.KeyShift),
                               over_ui=over_ui)
+        if self.lasso.active and not was_active and drag:
+            self.lasso.extend(drag)                      # moves after the press, before this frame
         if self.lasso.active:
             psim.SetNextFrameWantCaptureMouse(True)      # keep Shift+drag from panning
             pts = np.asarray(self.lasso.points + [pos], np.float32)
@@ -526,6 +540,8 @@ class Viewer(Panels, LayersView, LiveDisplay):
         import polyscope as ps
 
         ps.set_user_callback(self.frame)
+        if self.events is None:
+            self.events = WindowEvents.attach()
         self.reniced = lower_render_thread_priority(self.opt.render_thread_nice)
         if self._old_switch is None:
             self._old_switch = sys.getswitchinterval()
@@ -540,6 +556,9 @@ class Viewer(Panels, LayersView, LiveDisplay):
 
     def close(self) -> None:
         self._stop_worker()
+        if self.events is not None:
+            self.events.detach()
+            self.events = None
         if self._old_switch is not None:
             sys.setswitchinterval(self._old_switch)
             self._old_switch = None

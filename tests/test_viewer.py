@@ -138,20 +138,31 @@ def _circle(c, r, n=40):
     return np.stack([c[0] + r * np.cos(t), c[1] + r * 0.8 * np.sin(t)], 1)
 
 
+def project_glm(V, view, fov_deg, w, h):
+    """Window pixels of ``V`` through a glm-style 4x4 perspective matrix (independent of
+    app.camera): ``view (4,4)``, vertical field of view in degrees, window ``w x h``."""
+    f = 1.0 / np.tan(np.radians(fov_deg) / 2)
+    n_, far = 0.01, 100.0
+    P = np.array([[f / (w / h), 0, 0, 0], [0, f, 0, 0],
+                  [0, 0, (far + n_) / (n_ - far), 2 * far * n_ / (n_ - far)], [0, 0, -1, 0]])
+    clip = np.c_[V, np.ones(len(V))] @ (P @ np.asarray(view)).T
+    ndc = clip[:, :2] / clip[:, 3:4]
+    return np.c_[(ndc[:, 0] + 1) / 2 * w, (1 - ndc[:, 1]) / 2 * h]
+
+
+def screen_xy(ps, V):
+    """:func:`project_glm` with polyscope's current camera and window."""
+    p = ps.get_view_camera_parameters()
+    w, h = ps.get_window_size()
+    return project_glm(V, p.get_view_mat(), p.get_fov_vertical_deg(), w, h)
+
+
 def _ground_truth(ps, V, F, poly, sample=500):
     """Independent ground truth: a glm-style 4x4 perspective matrix, matplotlib's polygon test and
     trimesh ray casting for occlusion (on a seeded sample of the in-polygon vertices). Returns
     (truth, robust, inside, xy); compare only where ``robust`` (clear-cut and sampled)."""
-    p = ps.get_view_camera_parameters()
-    view = np.asarray(p.get_view_mat())
-    w, h = ps.get_window_size()
-    f = 1.0 / np.tan(np.radians(p.get_fov_vertical_deg()) / 2)
-    n_, far = 0.01, 100.0
-    P = np.array([[f / (w / h), 0, 0, 0], [0, f, 0, 0],
-                  [0, 0, (far + n_) / (n_ - far), 2 * far * n_ / (n_ - far)], [0, 0, -1, 0]])
-    clip = np.c_[V, np.ones(len(V))] @ (P @ view).T
-    ndc = clip[:, :2] / clip[:, 3:4]
-    xy = np.c_[(ndc[:, 0] + 1) / 2 * w, (1 - ndc[:, 1]) / 2 * h]
+    view = np.asarray(ps.get_view_camera_parameters().get_view_mat())
+    xy = screen_xy(ps, V)
     path = MplPath(poly)
     inside = path.contains_points(xy)
     # distance to the polygon boundary, to leave out points within 1.5 px of it
