@@ -55,12 +55,13 @@ def _obj_positions(path: Path) -> np.ndarray | None:
 
 def _index_by_position(P: np.ndarray, V: np.ndarray) -> np.ndarray:
     """For every row of ``P (n,3)``, the row of ``V (m,3)`` (unique rows) with exactly the same
-    coordinates, or −1 where there is none. Returns ``(n,) int64``."""
-    _, inverse = np.unique(np.concatenate([V, P]), axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    slot = np.full(int(inverse.max()) + 1, -1, dtype=np.int64)
-    slot[inverse[:len(V)]] = np.arange(len(V))
-    return slot[inverse[len(V):]]
+    coordinates (−0.0 and 0.0 alike), or −1 where there is none. Returns ``(n,) int64``."""
+    def keys(X: np.ndarray) -> list[bytes]:
+        X = np.ascontiguousarray(np.asarray(X, dtype=np.float64) + 0.0)  # −0.0 + 0.0 is 0.0
+        return X.view(np.dtype((np.void, 24))).ravel().tolist()
+
+    row = {k: i for i, k in enumerate(keys(V))}
+    return np.fromiter((row.get(k, -1) for k in keys(P)), dtype=np.int64, count=len(P))
 
 
 def _texture_from_mtl(path: Path) -> Path | None:
@@ -203,7 +204,7 @@ def load_mesh(path, *, check: bool = True) -> Mesh:
         # trimesh renumbers OBJ vertices (it splits UV seams and drops unused ones); number them
         # as the file's `v` lines instead, each mapped to the welded vertex at its position
         P = _obj_positions(path)
-        if P is not None:
+        if P is not None and not (len(P) == len(V_in) and np.array_equal(P, V_in)):
             by_file = _index_by_position(P, V)
             if np.array_equal(np.unique(by_file[by_file >= 0]), np.arange(len(V))):
                 index = by_file
