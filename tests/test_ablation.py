@@ -76,6 +76,9 @@ def test_no_scale_run_keeps_q_layout_and_scale_at_one(tmp_path):
     assert torch.equal(run.q.detach()[:, 3:], torch.ones_like(run.q.detach()[:, 3:]))
     assert torch.count_nonzero(run.adam.exp_avg[:, 3:]) == 0
     assert np.abs(run.vertices - run.base_vertices).max() > 0       # it still deforms
+    layers = run.layers(["scale", "rotation_angle"])                 # the viewer's layers still work
+    assert np.array_equal(layers["scale"], np.ones(len(run.base_vertices)))
+    assert layers["rotation_angle"].max() > 0
     assert json.loads((tmp_path / "r" / "config.json").read_text())["deform"]["scale"] is False
 
 
