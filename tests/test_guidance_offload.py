@@ -194,22 +194,28 @@ def test_host_encode_casts_fp16_to_fp32_and_uses_every_thread():
 # --------------------------------------------------------------------------------------------
 
 @pytest.mark.slow
-def test_text_guidance_path_prints_no_image_processor_warning():
-    code = ("from radmesh.guidance.hub import import_pipelines\n"
-            "import_pipelines('IFPipeline', 'IFSuperResolutionPipeline', 'StableDiffusionPipeline')\n"
-            "from radmesh.guidance.tiny import make_tiny_if\n"
-            "make_tiny_if()\n"
-            "import diffusers.pipelines.deepfloyd_if.pipeline_if as m\n"
-            "print(m.CLIPImageProcessor.__name__)\n")
-    env = dict(os.environ, HF_HUB_OFFLINE="1")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300,
-                       cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert "requires torchvision" not in r.stderr + r.stdout
+def test_text_guided_run_prints_only_its_own_message(tmp_path):
+    """`radmesh run --guidance csd` without the weights: the one line a user needs, no transformers
+    warning about torchvision before it."""
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, HF_HUB_OFFLINE="1", HF_HOME=str(tmp_path / "hf"))
+    r = subprocess.run([sys.executable, "-m", "radmesh.cli", "run", os.path.join(repo, "assets", "spot.obj"),
+                        "--prompt", "a cow with wings", "--guidance", "csd", "--epochs", "1", "--device", "cpu",
+                        "--out", str(tmp_path / "run")], capture_output=True, text=True, env=env, timeout=300,
+                       cwd=tmp_path)
+    out = (r.stdout + r.stderr).strip().splitlines()
+    assert r.returncode != 0 and len(out) == 1, out
+    assert out[0].startswith("error: model DeepFloyd/IF-I-XL-v1.0 is not (fully) in the local Hugging Face cache")
+
+
+def test_pipeline_import_binds_the_pil_image_processor():
     from transformers.utils import is_torchvision_available
 
+    (IFPipeline,) = hub.import_pipelines("IFPipeline")
+    import diffusers.pipelines.deepfloyd_if.pipeline_if as m
+
     expect = "CLIPImageProcessor" if is_torchvision_available() else "CLIPImageProcessorPil"
-    assert r.stdout.strip().splitlines()[-1] == expect
+    assert m.CLIPImageProcessor.__name__ == expect and IFPipeline is m.IFPipeline
 
 
 # --------------------------------------------------------------------------------------------

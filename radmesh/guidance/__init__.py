@@ -25,7 +25,7 @@ stage1_model       "DeepFloyd/IF-I-XL-v1.0"                    csd
 stage2_model       "DeepFloyd/IF-II-L-v1.0"                    csd
 sd_model           "stabilityai/stable-diffusion-2-1-base"     sds
 cpu_offload        False (True/"model" or "sequential")        csd, sds (CUDA only)
-torch_compile      False (or a (stage1, stage2) pair)          csd, sds
+torch_compile      False (or a (stage1, stage2) pair)          csd, sds (not with cpu_offload)
 grad_clip          None                                        csd, sds (clamp of g)
 dtype              "auto" (fp16 on CUDA, fp32 on CPU; bf16)    csd, sds
 device             "auto"                                      all
