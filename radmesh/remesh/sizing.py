@@ -67,12 +67,14 @@ def curvature_sizing(V, F, target_length: float, *, selection=None, min_ratio: f
     kbar = float((kappa * w).sum() / w.sum())
     if not kbar > 0:
         return out
-    # L(κ̄) = L  ⇔  3ε² − 6ε/κ̄ + L² = 0; the smaller root (the larger one gives L(κ) decreasing
-    # in ε). When L·κ̄ > √3 no ε reaches L; ε = 1/κ̄ is then the closest (L(κ̄) = √3/κ̄).
+    # L(κ̄) = L  ⇔  3ε² − 6ε/κ̄ + L² = 0. The smaller root lies on the branch ε < 1/κ̄, where a
+    # larger tolerance gives longer edges. When L·κ̄ > √3 no ε reaches L, and ε = 1/κ̄ comes
+    # closest (L(κ̄) = √3/κ̄).
     disc = 1.0 / kbar ** 2 - L * L / 3.0
     eps = 1.0 / kbar - math.sqrt(disc) if disc > 0 else 1.0 / kbar
-    with np.errstate(divide="ignore"):
-        sq = np.where(kappa > 0, 6.0 * eps / np.where(kappa > 0, kappa, 1.0) - 3.0 * eps * eps, np.inf)
+    curved = kappa > 0
+    sq = np.full(n, np.inf)                                     # flat: as long as allowed
+    sq[curved] = 6.0 * eps / kappa[curved] - 3.0 * eps * eps
     Li = np.sqrt(np.maximum(sq, 0.0))
     Li = np.clip(Li, min_ratio * L, max_ratio * L)
     out[sel] = Li[sel]
