@@ -198,7 +198,7 @@ def test_killed_worker_is_retried_and_resumes_from_a_snapshot(inputs, ray_local,
 
 
 @pytest.mark.slow
-def test_broken_mesh_fails_alone(inputs, ray_local, tmp_path):
+def test_broken_mesh_fails_alone(inputs, ray_local, tmp_path, capsys):
     (tmp_path / "jobs.toml").write_text("\n".join([
         "[defaults]", *SETTINGS, f"set = {_toml_list(FAST)}",
         "[[job]]", 'mesh = "broken.obj"',
@@ -217,6 +217,10 @@ def test_broken_mesh_fails_alone(inputs, ray_local, tmp_path):
     assert (out / jobs[2].id / "final.ply").is_file()
     md = (out / "results.md").read_text()
     assert f"- {jobs[0].id}: " in md and "no triangles" in md
+    capsys.readouterr()
+    assert main(["batch", str(out), "--status"]) == 0
+    text = capsys.readouterr().out
+    assert "1 done, 2 failed (not running)" in text and f"failed       {jobs[1].id}" in text
 
 
 @pytest.mark.slow
@@ -255,7 +259,25 @@ def test_guidance_that_cannot_run_on_the_workers_is_refused(inputs, ray_local, t
     assert not any((tmp_path / "o").glob("wings-*")) and not (tmp_path / "o" / "batch.json").exists()
 
 
+@pytest.mark.slow
+def test_a_run_larger_than_any_node_is_refused(inputs, ray_local, tmp_path):
+    from radmesh.batch import BatchUnavailable
+
+    with pytest.raises(BatchUnavailable, match=r"--cpus-per-run 3 but the largest node has 2 CPUs"):
+        run_batch(load_jobs(inputs / "jobs.toml"), BatchOptions(out=tmp_path / "o", cpus_per_run=3, quiet=True))
+    assert not (tmp_path / "o" / "batch.json").exists()
+
+
 # ------------------------------------------------------------------------- no Ray needed below
+def test_progress_line():
+    from radmesh.batch.driver import progress_text
+
+    line = progress_text({"done": 3, "running": 2, "failed": 1, "queued": 4}, 2.5, 450)
+    assert line == "done 3 · running 2 · failed 1 · queued 4 · 2.5 epochs/s · ETA 3m00s"
+    assert progress_text({"queued": 8}, 0.0, 800).endswith("0.0 epochs/s · ETA ?")
+    assert progress_text({"done": 8}, 0.0, 0).endswith("ETA 0s")
+
+
 def test_jobs_file_errors_name_the_job(inputs, tmp_path):
     def bad(text: str, *needles: str) -> None:
         p = tmp_path / "j.toml"

@@ -2,8 +2,9 @@
 (or resume it from its last snapshot), drive it to the end, evaluate it, and report.
 
 Ray keeps a worker process alive between tasks of the same shape, so the guidance (the model
-weights of a text guidance, the reference render of a target) is cached per process in
-:data:`CACHE` and loads once for all the runs that process does with the same guidance settings.
+weights of a text guidance, the reference mesh of a target) is cached per process in
+:data:`CACHE`: it loads once for the consecutive runs a process does with the same guidance
+settings (a grid's seeds and variants of one prompt), and one other setting replaces it.
 """
 
 from __future__ import annotations

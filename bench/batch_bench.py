@@ -1,0 +1,131 @@
+"""``radmesh batch`` against running the same jobs one after the other, on this machine.
+
+8 small target-guided runs (an icosphere growing a bump on its cap, 4 seeds × 2 variants). The
+peer is the sequential loop a user would write: the runs one after the other in one process with
+one torch thread, each followed by the same evaluation the batch does. Then the sweep on a local
+Ray with 2 workers of 1 CPU (and 1 thread) each, with a shared folder and with ``--no-shared-fs``.
+
+Overhead per run = (2 × sweep wall − Σ the workers' task times) / runs: what the sweep spends on
+top of the work its two workers do (scheduling, idle slots, the driver's polling), plus Ray's
+start-up, the worker check and the copy-back reported on their own. Goal: batch wall
+≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead per run.
+
+    python bench/batch_bench.py [--runs 8] [--epochs 40] [--resolution 64] [--views 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import radmesh  # noqa: E402,F401  (first: it sets OMP_WAIT_POLICY before torch loads libgomp)
+import numpy as np  # noqa: E402
+
+
+def _inputs(d: Path, runs: int, epochs: int, resolution: int, views: int) -> Path:
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=3)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    dist = np.linalg.norm(V - [0.0, 1.0, 0.0], axis=1)
+    trimesh.Trimesh(V, F, process=False).export(d / "sphere.obj")
+    trimesh.Trimesh(V * (1 + 0.4 * np.exp(-(dist / 0.45) ** 2))[:, None], F, process=False).export(d / "target.obj")
+    np.save(d / "cap.npy", V[:, 1] > 0.5)
+    seeds = list(range(max(1, runs // 2)))
+    sets = [f"render.resolution={resolution}", f"render.views={views}", "device=cpu", "remesh.every=10"]
+    (d / "jobs.toml").write_text("\n".join([
+        "[grid]", 'meshes = [{ mesh = "sphere.obj", selection = "cap.npy" }]', 'guidance = "target"',
+        'target = "target.obj"', f"epochs = {epochs}", f"seeds = {seeds}", f"set = {json.dumps(sets)}",
+        "[grid.variants]", "base = []", 'stiff = ["deform.lam=30"]']) + "\n")
+    return d / "jobs.toml"
+
+
+def _sequential(jobs, out: Path) -> tuple[float, list[float]]:
+    import torch
+
+    from radmesh.batch.worker import evaluate_metrics
+    from radmesh.cli import run_inputs
+    from radmesh.guidance import make_guidance
+    from radmesh.run import Run
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    each = []
+    for j in jobs:
+        t = time.perf_counter()
+        mesh, sel, cfg = run_inputs(j.run_args())
+        run = Run(mesh, sel, cfg, make_guidance(cfg.guidance.kind, **cfg.guidance_options()), out_dir=out / j.id)
+        run.run()
+        evaluate_metrics(out / j.id)
+        each.append(time.perf_counter() - t)
+    return time.perf_counter() - t0, each
+
+
+def _sweep(jobs, out: Path, shared: bool, scratch: Path):
+    import ray
+
+    from radmesh.batch import BatchOptions, run_batch
+
+    t0 = time.perf_counter()
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    start = time.perf_counter() - t0
+    try:
+        rep = run_batch(jobs, BatchOptions(out=out, cpus_per_run=1, shared_fs=shared, scratch=scratch, quiet=True))
+    finally:
+        ray.shutdown()
+    wall = time.perf_counter() - t0
+    tasks = [r["timings"]["total"] for r in rep.runs.values()]
+    assert rep.counts["done"] == len(jobs), rep.counts
+    return wall, start, rep, tasks
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=8)
+    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--resolution", type=int, default=64)
+    ap.add_argument("--views", type=int, default=4)
+    a = ap.parse_args()
+
+    from radmesh.batch import load_jobs
+
+    tmp = Path(tempfile.mkdtemp(prefix="batch-bench-"))
+    jobs = load_jobs(_inputs(tmp, a.runs, a.epochs, a.resolution, a.views))
+    n = len(jobs)
+    # Compile the numba kernels into their on-disk cache in another process (untimed), as any earlier
+    # use of RADmesh on this machine would have: every timed process then loads them from there.
+    import subprocess
+
+    subprocess.run([sys.executable, "-m", "radmesh.cli", "run", jobs[0].mesh, "--select", jobs[0].selection,
+                    "--guidance", "target", "--target", jobs[0].target, "--epochs", "2", "--quiet",
+                    "--set", "render.resolution=16", "--set", "render.views=1", "--set", "device=cpu",
+                    "--out", str(tmp / "warm-up")], check=True, stdout=subprocess.DEVNULL)
+    seq, each = _sequential(jobs, tmp / "sequential")
+    rows = [("sequential (1 process, 1 thread)", seq, None, None, None, None)]
+    for shared in (True, False):
+        wall, start, rep, tasks = _sweep(jobs, tmp / ("shared" if shared else "home"), shared, tmp / "scratch")
+        sched = (2 * (wall - start) - sum(tasks)) / n
+        copy = (rep.overhead.get("copy_back", 0.0) + sum(r["timings"].get("pack", 0.0) for r in rep.runs.values())) / n
+        rows.append((f"radmesh batch, 2 workers × 1 CPU{'' if shared else ', --no-shared-fs'}", wall, start,
+                     rep.overhead.get("check", 0.0), sched, None if shared else copy))
+    print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}²; "
+          f"sequential per run {np.mean(each):.2f} s (first {each[0]:.2f} s)")
+    print()
+    print("| mode | wall (s) | × sequential | Ray start-up (s) | worker check (s) | scheduling / run (s) | copy-back / run (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for name, wall, start, check, sched, copy in rows:
+        f = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
+        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {f(start)} | {f(check)} | {f(sched)} | {f(copy)} |")
+    print()
+    print("goal: batch wall ≤ 0.60 × sequential; overhead (start-up / runs + scheduling + copy-back) ≤ 2 s per run")
+
+
+if __name__ == "__main__":
+    main()
