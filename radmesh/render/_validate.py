@@ -35,6 +35,15 @@ def check_tri(tri, num_vertices: int) -> np.ndarray:
     return t
 
 
+def hash_device_tri(topology_hash: TopologyHash, num_vertices: int, device: torch.device) -> torch.Tensor:
+    """The cached int32 device triangles of a topology hash the caller has matched to its ``tri``,
+    after checking its largest index against ``num_vertices`` (no device access)."""
+    if topology_hash.max_index >= num_vertices:
+        raise RenderError(f"triangle index {topology_hash.max_index} is out of range for "
+                          f"{num_vertices} vertices")
+    return topology_hash.device_triangles(device)
+
+
 def device_tri(tri, num_vertices: int, device: torch.device,
                topology_hash: TopologyHash | None = None) -> torch.Tensor:
     """``tri`` as the contiguous int32 (F,3) tensor on ``device`` that nvdiffrast takes, checked.
@@ -45,10 +54,7 @@ def device_tri(tri, num_vertices: int, device: torch.device,
     Anything else goes through :func:`check_tri` on the host and is uploaded.
     """
     if topology_hash is not None and topology_hash.matches(tri):
-        if topology_hash.max_index >= num_vertices:
-            raise RenderError(f"triangle index {topology_hash.max_index} is out of range for "
-                              f"{num_vertices} vertices")
-        return topology_hash.device_triangles(device)
+        return hash_device_tri(topology_hash, num_vertices, device)
     if isinstance(tri, torch.Tensor) and tri.device == device:
         if tri.dtype.is_floating_point or tri.dtype.is_complex or tri.dtype == torch.bool:
             raise RenderError(f"triangles must be an integer tensor, got {tri.dtype}")

@@ -16,7 +16,7 @@ import torch
 
 from radmesh.errors import RenderError
 from radmesh.render import _kernels as K
-from radmesh.render._validate import check_pos, check_rast, check_tri, device_tri
+from radmesh.render._validate import check_pos, check_rast, check_tri, hash_device_tri
 from radmesh.render.backend import nvdiffrast_module, resolve_backend
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
 
@@ -91,7 +91,7 @@ def antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri,
             topology_hash = build_topology_hash(check_tri(tri, pos.shape[1]))
         else:
             topology_hash.check(tri)
-        tri_t = device_tri(tri, pos.shape[1], color.device, topology_hash)
+        tri_t = hash_device_tri(topology_hash, pos.shape[1], color.device)
         color = color.float()
         if tri_t.shape[0] == 0:  # nvdiffrast asserts on an empty triangle tensor; nothing to blend
             return color + pos.sum() * 0.0 if pos.requires_grad else color.clone()
