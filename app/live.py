@@ -147,6 +147,10 @@ class LiveDisplay:
         events = self.events is not None and self.events.events != self._events_seen
         if self.events is not None:
             self._events_seen = self.events.events
+        # While a text field has the focus, the next frame takes every queued key and character at
+        # once: imgui's trickling spreads a typist's events over several frames (one character
+        # per frame or two), which a loaded machine drawing a few frames a second turns into lag.
+        io.ConfigInputTrickleEventQueue = not io.WantTextInput
         if (moved or events or psim.IsAnyMouseDown() or io.MouseWheel != 0.0 or io.MouseWheelH != 0.0
                 or psim.IsAnyItemActive() or io.WantTextInput or io.KeyCtrl or io.KeyShift or io.KeyAlt):
             self._input_t = time.perf_counter()

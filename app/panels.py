@@ -174,6 +174,7 @@ class Panels:
 
     def _prompt_panel(self, psim: Any) -> None:
         _, self.prompt = psim.InputText("prompt", self.prompt)
+        self.item_rects["prompt"] = (psim.GetItemRectMin(), psim.GetItemRectMax())
         _, self.negative = psim.InputText("negative", self.negative)
         _, self.preset_idx = psim.Combo("preset", self.preset_idx, self.presets)
         kinds = self.guidance_kinds
