@@ -197,7 +197,9 @@ def _ray_init(ray: Any, opts: BatchOptions) -> bool:
     kw: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING,
                               configure_logging=True)
     try:
-        if opts.address:
+        if opts.address and opts.address.startswith("ray://"):  # Ray Client takes fewer options
+            ray.init(address=opts.address, log_to_driver=False)
+        elif opts.address:
             ray.init(address=opts.address, **kw)
         else:
             ray.init(num_cpus=opts.num_cpus, **kw)
