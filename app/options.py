@@ -44,7 +44,7 @@ class ViewerOptions:
     a process worker is terminated."""
 
     fps: float = 30.0
-    idle_fps: float = 1.0
+    idle_fps: float = 0.25
     fps_running: float = 30.0
     frame_budget: float = 0.07
     min_fps_running: float = 3.0

@@ -4,7 +4,14 @@ live on Spot (~23k faces), against the same run stepped headless, in one process
     python bench/viewer_bench.py [--epochs 80] [--repeats 2] [--backend xvfb|egl] [--window 960x600]
                                  [--fps-running 30] [--frame-budget 0.07] [--render-budget 0.04]
                                  [--mesh-refresh-ms 0] [--layer face_quality] [--costly-every 5]
-                                 [--workers thread,process]
+                                 [--workers thread,process] [--settings light|user] [--idle SECONDS]
+
+``--settings user`` runs the preset's renders (512² x 8 views, what a user gets) instead of the
+light 64² x 4. ``--idle S`` pauses each viewer run right after it starts and measures the
+viewer's CPU for S seconds while paused (CPU seconds per second, the process's threads, the
+worker's child process included), against a peer measured in the same run: the same scene drawn
+by a plain 30 fps loop (how the viewer drew while idle before it waited on events). Goal
+(issue 18): idle CPU under llvmpipe <= 2% of a core.
 
 With ``--backend xvfb`` (default) it starts its own Xvfb and uses GLFW (real swaps, llvmpipe);
 ``egl`` renders off-screen (frame times there are not representative). Prints a table.
@@ -32,7 +39,11 @@ sys.path.insert(0, str(REPO))
 
 import radmesh  # noqa: E402,F401 - before torch: sets OMP_WAIT_POLICY=PASSIVE (numba/torch OpenMP)
 
-OVERRIDES = ["render.resolution=64", "render.views=4", "device=cpu", "remesh.every=4", "seed=0"]
+#: ``--settings light``: small renders (the bench's historical setting).
+LIGHT = ["render.resolution=64", "render.views=4", "device=cpu", "remesh.every=4", "seed=0"]
+#: ``--settings user``: the preset's renders, as a user gets them (512² x 8 views).
+USER = ["device=cpu", "seed=0"]
+OVERRIDES = LIGHT
 
 
 def _xvfb() -> tuple[subprocess.Popen, int]:
@@ -110,8 +121,43 @@ def worker_only(epochs: int, threads: int, costly_every: int) -> float:
     return (ep - ep_first) / max(t_last - t_first, 1e-9)
 
 
+def _cpu_seconds(worker: object) -> float:
+    """CPU seconds of this process (all its threads: GUI, llvmpipe, a thread worker) plus the
+    worker's child process, if it has one."""
+    t = time.process_time()
+    pid = getattr(worker, "pid", None)
+    if pid:
+        try:
+            f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            t += (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            pass
+    return t
+
+
+def idle_cpu(v: object, seconds: float) -> dict:
+    """The viewer paused for ``seconds``: its own loop, then the peer (a plain 30 fps frame loop,
+    the viewer's callback included). CPU seconds per second and frames per second of each."""
+    import polyscope as ps
+
+    out = {}
+    for name in ("viewer", "peer"):
+        t0, c0, f0 = time.perf_counter(), _cpu_seconds(v.worker), v.frames
+        if name == "viewer":
+            v.loop(until=lambda: time.perf_counter() - t0 > seconds)
+        else:
+            while time.perf_counter() - t0 < seconds:
+                ts = time.perf_counter()
+                ps.frame_tick()
+                time.sleep(max(0.002, 1 / 30 - (time.perf_counter() - ts)))
+        dt = time.perf_counter() - t0
+        out[f"idle_{name}_cpu"] = (_cpu_seconds(v.worker) - c0) / dt
+        out[f"idle_{name}_fps"] = (v.frames - f0) / dt
+    return out
+
+
 def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer: str, costly_every: int,
-        worker: str = "thread", **opts: float) -> dict:
+        worker: str = "thread", idle: float = 0.0, **opts: float) -> dict:
     """The same run grown from the viewer's controls, paced by the viewer's own loop
     (:meth:`Viewer.loop`, ``ViewerOptions`` defaults unless ``opts`` override them). A worker
     kind ending in ``+interact`` moves the mouse over the view every frame (a user hovering or
@@ -137,6 +183,15 @@ def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer:
     assert v.start_grow(), v.errors
     if layer != "none":
         v.show_layer(layer)
+    idle_out = {"idle_viewer_cpu": float("nan"), "idle_viewer_fps": float("nan"),
+                "idle_peer_cpu": float("nan"), "idle_peer_fps": float("nan")}
+    if idle > 0:
+        v.pause_run()                     # paused as soon as the run is built (before epoch 1)
+        v.loop(until=lambda: v.worker.waiting or not v.worker.alive)
+        for _ in range(3):                # the "started" state shown
+            v.tick()
+        idle_out = idle_cpu(v, idle)
+        v.resume_run()
     clock = {"t_first": None, "t_last": None, "ep_first": 0, "ep_seen": 0, "frame0": 0}
 
     def finished() -> bool:
@@ -151,6 +206,7 @@ def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer:
         return not (v.worker.alive or not v.worker.updates.empty())
 
     v.loop(until=finished)
+    assert clock["t_last"] is not None, f"the run streamed no epoch: {v.errors} {v.worker.error}"
     n_run = v.ticks - clock["frame0"]
     times = list(v.tick_times)[-n_run:] if n_run > 0 else [float("nan")]
     eps = (clock["ep_seen"] - clock["ep_first"]) / max(clock["t_last"] - clock["t_first"], 1e-9)
@@ -163,7 +219,8 @@ def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer:
            "worker_snap_ms": 1e3 * getattr(w, "snapshot_seconds", float("nan")) / max(w.epochs_stepped, 1),
            "gui_layer_ms": 1e3 * v.layer_refresh_seconds / max(v.n_layer_refreshes, 1),
            "gui_layer_refreshes": v.n_layer_refreshes, "updates": v.n_updates + v.n_registrations,
-           "still_ms": 1e3 * v.still_cost, "reniced": len(v.reniced), "change_ms": 1e3 * v.change_cost, "frames": len(times)}
+           "still_ms": 1e3 * v.still_cost, "reniced": len(v.reniced), "change_ms": 1e3 * v.change_cost, "frames": len(times),
+           **idle_out}
     v.close()
     ps.shutdown()
     return out
@@ -185,7 +242,13 @@ def main() -> None:
     ap.add_argument("--costly-every", type=int, default=5, help="publish the COSTLY layers every k epochs")
     ap.add_argument("--workers", default="thread,process,thread+interact",
                     help="viewer worker kinds to measure (comma list; +interact: the mouse moves over the view)")
+    ap.add_argument("--settings", choices=["light", "user"], default="light",
+                    help="light: 64² x 4 views; user: the preset's 512² x 8 views")
+    ap.add_argument("--idle", type=float, default=0.0, metavar="SECONDS",
+                    help="measure the paused viewer's CPU for this long in each viewer run (0: skip)")
     a = ap.parse_args()
+    global OVERRIDES
+    OVERRIDES = USER if a.settings == "user" else LIGHT
     win = tuple(int(x) for x in a.window.lower().split("x"))
     opts = {k: v for k, v in {"fps_running": a.fps_running, "frame_budget": a.frame_budget,
                                "render_budget": a.render_budget,
@@ -200,7 +263,8 @@ def main() -> None:
             # a fresh X server per window (one Xvfb refused connections after a few init/shutdowns)
             xv = _xvfb() if a.backend == "xvfb" else None
             try:
-                rss[k].append(gui(a.epochs, a.backend, a.threads, win, a.layer, a.costly_every, worker=k, **opts))
+                rss[k].append(gui(a.epochs, a.backend, a.threads, win, a.layer, a.costly_every, worker=k,
+                                  idle=a.idle, **opts))
             finally:
                 if xv is not None:
                     xv[0].terminate()
@@ -217,7 +281,8 @@ def main() -> None:
     print(f"\nviewer bench: Spot ({r['faces']:.0f} faces at the end), target guidance, {a.epochs} epochs, "
           f"median of {a.repeats} interleaved repeats, backend {a.backend}, window {win[0]}x{win[1]}, fps_running "
           f"{o.fps_running:g}, frame_budget {o.frame_budget:g}, render_budget {o.render_budget:g}, mesh_refresh "
-          f"{1e3 * o.mesh_refresh_s:g} ms, layer shown {a.layer}, torch threads {a.threads}")
+          f"{1e3 * o.mesh_refresh_s:g} ms, layer shown {a.layer}, torch threads {a.threads}, settings {a.settings} "
+          f"({' '.join(OVERRIDES)})")
     cols = [f"viewer/{k}" for k in rs]
     cw = max(16, *(len(c) + 2 for c in cols))
     print(f"{'':34s}{'headless':>16s}" + "".join(f"{c:>{cw}s}" for c in cols) + f"{'no GUI':>16s}")
@@ -239,6 +304,11 @@ def main() -> None:
     row("  as % of an epoch", f"{100 * layer_s / epoch_s:.1f}%",
         [f"{100 * x['worker_layer_ms'] / max(x['worker_step_ms'], 1e-9):.1f}%" for x in rs.values()])
     row("GUI layer refresh (ms, main thr.)", "-", [f"{x['gui_layer_ms']:.2f}" for x in rs.values()])
+    if a.idle > 0:
+        row("idle: CPU while paused (% core)", "-", [f"{100 * x['idle_viewer_cpu']:.1f}%" for x in rs.values()])
+        row("  frames / s while paused", "-", [f"{x['idle_viewer_fps']:.1f}" for x in rs.values()])
+        row("  peer: 30 fps loop (% core)", "-", [f"{100 * x['idle_peer_cpu']:.1f}%" for x in rs.values()])
+        row("  peer frames / s", "-", [f"{x['idle_peer_fps']:.1f}" for x in rs.values()])
     print("(no GUI: session + thread worker only; viewer/process: the run in a spawned child process; "
           "+interact: the mouse moves over the view every frame, so frames run at the full rate; the clock runs "
           "from the first to the last epoch's arrival, run.finish() excluded as headless)")
@@ -248,6 +318,11 @@ def main() -> None:
         print(f"goal [{k}]: median <= 50 ms [{'ok' if x['median'] <= 50 else 'MISSED'}], throughput >= 80% "
               f"[{'ok' if x['eps'] >= 0.8 * h else 'MISSED'}]")
     print(f"goal: layers < 5% of an epoch [{'ok' if layer_s < 0.05 * epoch_s else 'MISSED'}]")
+    if a.idle > 0:
+        for k, x in rs.items():
+            if "+" not in k:
+                print(f"goal [{k}]: idle CPU while paused <= 2% of a core "
+                      f"[{'ok' if x['idle_viewer_cpu'] <= 0.02 else 'MISSED'}] (peer {100 * x['idle_peer_cpu']:.1f}%)")
 
 
 if __name__ == "__main__":
