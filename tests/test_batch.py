@@ -353,3 +353,47 @@ def test_guidance_cache_loads_once_per_setting_and_starts_like_new(inputs):
     other = cache.get(cfg("egg.obj", 7))  # another target replaces it
     assert other is not g and cache.loads == 2 and cache.current is other
     assert cache.get(cfg("target.obj", 7)) is not g and cache.loads == 3
+
+
+def test_text_guidance_keeps_its_models_for_a_prompt_with_cached_embeddings(tmp_path, monkeypatch):
+    require("diffusers", "the [text] extra is not installed")
+    import torch
+
+    from radmesh.batch.worker import GuidanceCache
+    from radmesh.config import RunConfig
+    from radmesh.errors import GuidanceUnavailable
+    from radmesh.guidance import hub, make_guidance
+    from radmesh.guidance.tiny import make_tiny_if
+
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    torch.set_num_threads(1)
+
+    def cfg(prompt: str, seed: int = 3):
+        return RunConfig.preset("global").with_overrides([
+            "guidance.kind=csd", f"guidance.prompt={prompt}", "guidance.stage2_schedule=0", "device=cpu",
+            "guidance.stage1_model=tiny/if-i", f"seed={seed}"])
+
+    s1, _ = make_tiny_if(seed=0, stage2=False)
+    enc = lambda t: s1.encode_prompt(t, do_classifier_free_guidance=False, device="cpu")[0]  # noqa: E731
+    cow, wings, empty = enc("a cow"), enc("a cow with wings"), enc("")
+    store = hub.EmbeddingCache(None)
+    store.put("tiny/if-i", "a cow with wings", wings)
+    store.put("tiny/if-i", "", empty)
+    # a guidance as the worker would have built it for "a cow" (the tiny models stand in for IF)
+    opts = {k: v for k, v in cfg("a cow").guidance_options().items() if k != "stage1_model"}
+    g = make_guidance("csd", **opts, pipelines=(s1, None), text_embeddings=(cow, empty))
+    cache = GuidanceCache(current_key=GuidanceCache.key(cfg("a cow")), current=g,
+                          models_key=GuidanceCache.key(cfg("a cow"), prompt=False), loads=1)
+    # another prompt with cached embeddings: the same models, no load, the new prompt's embeddings
+    got = cache.get(cfg("a cow with wings", seed=5))
+    assert got is g and cache.loads == 1 and torch.equal(got.cond, wings) and torch.equal(got.uncond, empty)
+    # ... and the same loss as a guidance built afresh for that prompt and seed
+    x = torch.rand(1, 3, 64, 64, generator=torch.Generator().manual_seed(1))
+    fresh = make_guidance("csd", **{**opts, "prompt": "a cow with wings", "seed": 5}, pipelines=(s1, None),
+                          text_embeddings=(wings, empty))
+    assert torch.equal(got.loss(x, epoch=1), fresh.loss(x, epoch=1))
+    # a prompt never encoded here needs the real load (which fails offline: the models are not cached)
+    with pytest.raises(GuidanceUnavailable):
+        cache.get(cfg("a cow with a crown"))
+    assert cache.current is None

@@ -51,22 +51,27 @@ class GuidanceCache:
 
     :meth:`get` returns it again for a run with the same settings, its generator reset to the
     run's seed exactly as a freshly built one starts, so a cached guidance gives a run the same
-    result as ``radmesh run``. Other settings replace it: only one guidance (one set of model
-    weights) is resident at a time, so a GPU never holds two. ``loads`` counts the guidances
-    actually built (model loads).
+    result as ``radmesh run``. A text guidance whose models match but whose prompt differs keeps
+    its models and takes the new prompt's embeddings from the on-disk embedding cache when they
+    are there (as ``make_guidance`` would). Other settings replace it: only one guidance (one set
+    of model weights) is resident at a time, so a GPU never holds two. ``loads`` counts the
+    guidances actually built (model loads).
     """
 
     current_key: str | None = None
     current: Any = None
+    models_key: str | None = None
     loads: int = 0
 
     @staticmethod
-    def key(config: Any) -> str:
-        """The settings that make a guidance: the options its kind uses, but the seed."""
+    def key(config: Any, *, prompt: bool = True) -> str:
+        """The settings that make a guidance: the options its kind uses, but the seed (and, with
+        ``prompt=False``, the prompts: the settings of the models alone)."""
         from radmesh.guidance import _USES
 
         kind = config.guidance.kind
-        opts = {k: v for k, v in config.guidance_options().items() if k in _USES.get(kind, ()) and k != "seed"}
+        drop = {"seed"} if prompt else {"seed", "prompt", "negative_prompt"}
+        opts = {k: v for k, v in config.guidance_options().items() if k in _USES.get(kind, ()) and k not in drop}
         target = opts.get("target")
         if isinstance(target, str) and os.path.exists(target):
             st = os.stat(target)
@@ -80,8 +85,11 @@ class GuidanceCache:
         from radmesh.guidance import make_guidance
 
         k = self.key(config)
-        if k == self.current_key and self.current is not None:
-            g = self.current
+        g = self.current
+        if g is not None and k != self.current_key and self.models_key == self.key(config, prompt=False):
+            if self._swap_prompt(g, config):
+                self.current_key = k
+        if k == self.current_key and g is not None:
             seed = int(config.seed)
             g.set_rng_state({"seed": seed, "generator": torch.Generator(device="cpu").manual_seed(seed).get_state()})
             g.last_terms = {}
@@ -89,8 +97,33 @@ class GuidanceCache:
         self.clear()
         g = make_guidance(config.guidance.kind, **config.guidance_options())
         self.loads += 1
-        self.current_key, self.current = k, g
+        self.current_key, self.current, self.models_key = k, g, self.key(config, prompt=False)
         return g
+
+    @staticmethod
+    def _swap_prompt(g: Any, config: Any) -> bool:
+        """Give the text guidance ``g`` (built for another prompt, the same models) the prompt
+        embeddings of ``config`` when they are in the on-disk embedding cache, which is where
+        ``make_guidance`` would take them from; False (nothing changed) when they are not."""
+        from radmesh.guidance import hub
+
+        kind = config.guidance.kind
+        if kind not in ("csd", "sds") or not (hasattr(g, "cond") and hasattr(g, "uncond")):
+            return False
+        gc = config.guidance
+        model = gc.stage1_model if kind == "csd" else gc.sd_model
+        cache = hub.EmbeddingCache(None)
+        texts = [gc.prompt or "", gc.negative_prompt or ""]
+        if not cache.has_all(model, texts):
+            return False
+        cond, uncond = (cache.get(model, t) for t in texts)
+        if cond is None or uncond is None:
+            return False
+        if cond.dim() == 2:
+            cond, uncond = cond[None], uncond[None]
+        g.cond = cond.to(g.cond.device, g.cond.dtype)
+        g.uncond = uncond.to(g.uncond.device, g.uncond.dtype)
+        return True
 
     def clear(self) -> None:
         """Drop the cached guidance and give its memory back (host and GPU)."""
@@ -98,7 +131,7 @@ class GuidanceCache:
 
         import torch
 
-        self.current_key = self.current = None
+        self.current_key = self.current = self.models_key = None
         gc.collect()
         if torch.cuda.is_available():
             torch.cuda.empty_cache()
