@@ -20,7 +20,7 @@ COLLAPSE_BELOW = 4.0 / 5.0
 _CORNER_COS = 0.866
 #: Relaxation sweeps per smoothing step, their step size, and the largest face turn a move may cause
 #: (acos of this).
-_RELAX_SWEEPS = 6
+_RELAX_SWEEPS = 3
 _RELAX_LAMBDA = 1.0
 _COS_SMOOTH = 0.0
 #: Each iteration: one sweep of BK collapses (later iterations catch the rest); a collapse may turn a face
