@@ -74,7 +74,7 @@ def _sweep(jobs, out: Path, shared: bool, scratch: Path):
     from radmesh.batch import BatchOptions, run_batch
 
     t0 = time.perf_counter()
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     start = time.perf_counter() - t0
     try:
         rep = run_batch(jobs, BatchOptions(out=out, cpus_per_run=1, shared_fs=shared, scratch=scratch, quiet=True))

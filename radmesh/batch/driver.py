@@ -202,7 +202,7 @@ def _ray_init(ray: Any, opts: BatchOptions) -> bool:
         elif opts.address:
             ray.init(address=opts.address, **kw)
         else:
-            ray.init(num_cpus=opts.num_cpus, **kw)
+            ray.init(address="local", num_cpus=opts.num_cpus, **kw)  # a new local Ray, never a stale cluster
     except (ConnectionError, RuntimeError, ValueError) as e:
         where = f"the Ray cluster at {opts.address}" if opts.address else "a local Ray"
         raise BatchUnavailable(f"could not start or join {where}: {e}") from None
@@ -407,7 +407,12 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
                 archive = res.pop("archive", None)
                 if archive is not None:
                     t = time.perf_counter()
-                    unpack_folder(archive, out / j.id)
+                    try:
+                        unpack_folder(archive, out / j.id)
+                    except OSError as e:
+                        res.update(status="failed", error=f"the finished run could not be written to {out / j.id}: "
+                                                          f"{e.strerror or e} (it is still in the worker's scratch "
+                                                          "folder; run the sweep again to fetch it)")
                     copy_s += time.perf_counter() - t
                 rec.update({k: v for k, v in res.items() if k != "id"})
                 rec["workers"] = sorted(pids.get(j.id, ()))

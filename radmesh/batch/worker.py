@@ -194,17 +194,17 @@ def unpack_folder(data: bytes, folder: str | Path) -> None:
 
 def _local_inputs(spec: dict, scratch: Path) -> dict[str, str]:
     """Write the job's input files (sent through the object store) under ``scratch/inputs``."""
+    import hashlib
+
     import ray
+
+    from radmesh.atomic import atomic_write_bytes
 
     paths = {}
     for key, (name, ref) in (spec.get("inputs") or {}).items():
         data = ray.get(ref) if not isinstance(ref, bytes) else ref
-        import hashlib
-
         p = scratch / "inputs" / hashlib.sha256(data).hexdigest()[:16] / name
         if not p.exists():
-            from radmesh.atomic import atomic_write_bytes
-
             atomic_write_bytes(p, data)
         paths[key] = str(p)
     return paths
