@@ -282,6 +282,7 @@ class Run:
         self.seconds = float(state.seconds)
         self.preprocess_seconds = float(state.preprocess_seconds)
         self.last_target_length = state.last_target_length
+        self._avglen_inflated: float | None = None  # computed on first use (remesh.use_avglen = "inflated")
         self.generator = torch.Generator(device="cpu")
         if state.rng is None:
             self.generator.manual_seed(int(config.seed))
@@ -376,7 +377,7 @@ class Run:
         """Mean edge length of the input after inflation (``remesh.use_avglen = "inflated"``),
         recomputed once from the input and the stored inflation amount (inflation is
         deterministic), so no extra state is saved."""
-        cached = getattr(self, "_avglen_inflated", None)
+        cached = self._avglen_inflated
         if cached is None:
             from radmesh.mesh import mean_edge_length
             from radmesh.preprocess import inflate
