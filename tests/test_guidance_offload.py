@@ -75,6 +75,28 @@ def test_model_offload_chains_the_two_stages_in_a_ring():
     assert all(p.device.type == "cpu" for u in (u1, u2) for p in u.parameters())
 
 
+@pytest.mark.parametrize("run", [0, 1])
+def test_model_offload_moves_the_other_stage_off_before_each_forward(run):
+    """Stage I's forward first sends stage II back to the host, and stage II's sends stage I. The
+    other UNet is put on the meta device to stand for "resident on the GPU", and each hook's
+    offload is recorded (accelerate only offloads a model that is not on the host)."""
+    unets = list(_unets())
+    off = offload_models(unets, "model", torch.device("cpu"))
+    events = []
+    names = ("I", "II")
+    for name, h in zip(names, off.hooks):
+        h.offload = (lambda n: lambda: events.append(f"offload {n}"))(name)
+    for name, u in zip(names, unets):
+        u.conv_in.register_forward_pre_hook((lambda n: lambda m, a: events.append(f"run {n}"))(name))
+    other = unets[1 - run]
+    other.to(META)
+    u = unets[run]
+    x = torch.randn(1, u.config.in_channels, 32, 32)
+    kw = {"class_labels": torch.tensor([5])} if run == 1 else {}
+    u(x, torch.tensor([10]), encoder_hidden_states=torch.randn(1, 77, 32), **kw)
+    assert events == [f"offload {names[1 - run]}", f"run {names[run]}"]
+
+
 def test_model_offload_of_one_unet_releases_it_after_each_loss():
     u1, _ = _unets()
     off = offload_models([u1], "model", torch.device("cpu"))
