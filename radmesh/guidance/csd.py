@@ -9,9 +9,10 @@ Method (research/official-radmesh.md §6, render.md B.1). For renders R (B,3,H,W
    6 output channels the first 3 are ε (the rest is the learned variance). CFG
    ε̂ = ε_c + s(ε_c − ε_u) (s = 100), g = (1 − ᾱ_t)(ε̂ − ε).
 3. **Stage II.** x₀ = bilinear(I, 256²) with its own t and ε_t; the condition is z₀ (no gradient)
-   upsampled bilinearly to 256² with ``align_corners=True`` (as diffusers' ``IFSuperResolutionPipeline``
-   prepares the condition image the IF-II UNet was trained on) and noised at an independent level s with noise ε_s; the UNet
-   input is cat(x_t, z̃_s) (6 channels), timestep t and ``class_labels = s``. Same CFG and weighting.
+   upsampled bilinearly to 256² with ``align_corners=True`` (as diffusers'
+   ``IFSuperResolutionPipeline`` prepares the condition image the IF-II UNet was trained on) and
+   noised at an independent level s with noise ε_s; the UNet input is cat(x_t, z̃_s) (6 channels),
+   timestep t and ``class_labels = s``. Same CFG and weighting.
 4. Each stage's gradient is injected with the SDS trick, L = ½‖x − sg(x − g)‖²/B, so ∂L/∂x = g/B,
    and L = w_I·L_I + w_II(epoch)·L_II with w_II a ramp schedule (stage II is skipped when its
    weight is 0, and not even loaded when the schedule is identically 0).
