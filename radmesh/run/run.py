@@ -208,6 +208,19 @@ class Run:
     out_dir : where to write snapshots, log and outputs (None: nothing is written).
     normalization : None to normalize the input here; a ``Normalization`` when the input is already
         in that normalized frame (branches from a snapshot), so exports still map to user units.
+    lock : the held ``RunLock`` of ``out_dir`` (the caller keeps and releases it), or None: the run
+        takes the lock itself (``RunLocked`` if another writer has it) and releases it in
+        :meth:`finish` / :meth:`close`.
+
+    Every run, fresh or resumed, is entered from a ``RunState`` (``initial_state`` for a fresh one,
+    a snapshot or checkpoint for :meth:`resume`, :meth:`from_state` for any other).
+
+    Example
+    -------
+    >>> run = Run((V, F), sel, RunConfig.preset("local"), guidance, out_dir="runs/x")  # doctest: +SKIP
+    >>> while not run.done:                                                            # doctest: +SKIP
+    ...     run.step()
+    >>> run.finish()                                                                   # doctest: +SKIP
     """
 
     def __init__(self, mesh: Any, selection: Any, config: Any, guidance: Any, *,
