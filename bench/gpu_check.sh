@@ -20,7 +20,8 @@
 #
 # Installing: packages missing on the machine are installed with pip from PyPI, or, on a machine
 # without network, from the wheels in $WHEELS (default .whl; fetch them elsewhere with
-#   pip download --no-deps --only-binary=:all: --python-version 3.12 --platform manylinux2014_x86_64 \
+#   pip download --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+#       --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
 #       -d .whl diffusers cholespy qdldl libigl trimesh rtree importlib_metadata
 # and carry that folder). torch is never installed: the machine's CUDA build is used. nvdiffrast is
 # not on PyPI: with $NVDIFFRAST_SRC (a source folder or archive of NVlabs/nvdiffrast) it is built
@@ -36,7 +37,7 @@ while [ $# -gt 0 ]; do
     --dry-run) DRY=1 ;;
     --with-sequential) SEQ=1 ;;
     --out) OUTDIR=$2; shift ;;
-    -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
     *) echo "error: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
