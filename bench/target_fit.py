@@ -357,7 +357,16 @@ def main(argv=None) -> None:
                     help="the loss's silhouette weight, for both methods (default: the fit preset's)")
     ap.add_argument("--set", action="append", default=[], help="override of the fit preset (repeatable)")
     ap.add_argument("--picture", type=Path, default=None, help="PNG of seed 0's results at the largest budget")
+    ap.add_argument("--save", type=Path, default=None, help="folder for every result mesh (OBJ)")
+    ap.add_argument("--rows", type=Path, default=None, help="also write the per-run rows as JSON")
+    ap.add_argument("--merge", type=Path, nargs="+", default=None,
+                    help="only print the table of earlier --rows files (e.g. one process per seed)")
     args = ap.parse_args(argv)
+    if args.merge:
+        import json
+
+        print_table([r for p in args.merge for r in json.loads(p.read_text())])
+        return
     from radmesh.config import RunConfig
 
     torch.set_num_threads(1)
@@ -389,6 +398,11 @@ def main(argv=None) -> None:
                     r = dict(target=tname, iters=iters, method=m, seed=seed,
                              **score(V, F, TV, TF, s, held))
                     rows.append(r)
+                    if args.save is not None:
+                        from radmesh.mesh import save_mesh
+
+                        args.save.mkdir(parents=True, exist_ok=True)
+                        save_mesh(args.save / f"{tname}_{m}_{iters}_s{seed}.obj", V, F)
                     print(f"  {tname} seed {seed} {iters:>4} {m:>10}: chamfer {r['chamfer'] * 1e3:.3f}e-3 "
                           f"hausdorff {r['hausdorff']:.4f} fq {r['fq_mean']:.3f}/{r['fq_min']:.3f} "
                           f"faces {r['faces']} {s:.1f}s", flush=True)
@@ -398,6 +412,12 @@ def main(argv=None) -> None:
                 pics.append((f"{tname} target", TV, TF))
     print()
     print_table(rows)
+    if args.rows is not None:
+        import json
+
+        from radmesh.atomic import atomic_write_text
+
+        atomic_write_text(args.rows, json.dumps(rows, indent=1))
     if args.picture is not None and pics:
         save_picture(args.picture, pics)
         print(f"picture: {args.picture}")

@@ -417,6 +417,20 @@ class RenderConfig(_Section):
         self._ge("light_power", 0.0)
         self._enum("backend", ("auto", "cpu", "nvdiffrast"))
 
+    def pixel_size(self) -> float:
+        """Scene units per pixel at the look-at point (the origin) in the closest, narrowest view
+        of the ranges: 2·d_min·tan(fov_min/2)/resolution. With ``adapt_distance`` the distance is
+        taken at a half extent of 1 (the normalized input); with ``fov_truncation_bug`` the
+        effective fov is 90°.
+
+        Example
+        -------
+        >>> round(RenderConfig(distance=(3.0, 3.0), fov=(40.0, 40.0), resolution=256).pixel_size(), 5)
+        0.00853
+        """
+        fov = 90.0 if self.fov_truncation_bug else self.fov[0]
+        return 2.0 * self.distance[0] * math.tan(math.radians(fov) / 2.0) / self.resolution
+
 
 @dataclass(frozen=True)
 class RemeshConfig(_Section):
@@ -450,6 +464,9 @@ class RemeshConfig(_Section):
         keeps the face count near the uniform remesh's; see ``radmesh.remesh.sizing``).
     sizing_min_ratio / sizing_max_ratio : with ``sizing = "curvature"``, the per-vertex targets are
         clipped to [min_ratio·L, max_ratio·L] (defaults 0.5 and 2; 0 < min <= 1 <= max).
+    min_edge_px : optional floor of every target length, in pixels of the training renders
+        (:meth:`RenderConfig.pixel_size`): edges finer than a few pixels are not seen by the loss.
+        None (both paper presets) means no floor; the ``fit`` preset uses 2.9.
     """
 
     _PATH: ClassVar[str] = "remesh"
@@ -466,6 +483,7 @@ class RemeshConfig(_Section):
     sizing: str = "uniform"
     sizing_min_ratio: float = 0.5
     sizing_max_ratio: float = 2.0
+    min_edge_px: float | None = None
 
     _SCHEDULES: ClassVar[tuple[str, ...]] = ("target_schedule",)
 
@@ -484,6 +502,7 @@ class RemeshConfig(_Section):
         self._enum("sizing", ("uniform", "curvature"))
         self._in("sizing_min_ratio", 0.0, 1.0, lo_open=True)
         self._ge("sizing_max_ratio", 1.0)
+        self._gt("min_edge_px", 0.0)
 
     def final_index(self, epochs: int) -> int:
         """The index of the last remesh of a periodic run of ``epochs`` epochs (one every ``every``
@@ -618,11 +637,11 @@ _PRESET_VALUES: dict[str, dict[str, Any]] = {
     "fit": {
         "preset": "fit",
         "epochs": 500,
-        "optim": {"lr": 0.04, "lr_schedule": "0.04>0.005:500", "accum_steps": 1},
+        "optim": {"lr": 0.1, "lr_schedule": "0.1>0.005:500", "accum_steps": 1},
         "render": {"views": 8, "resolution": 256, "elevation": [-80.0, 80.0], "distance": [3.0, 3.0],
-                   "fov": [40.0, 40.0], "adapt_distance": False},
+                   "fov": [40.0, 40.0]},
         "remesh": {"every": 50, "init_iterations": 0, "init_multiplier": 1.0,
-                   "target_schedule": "1.0>0.45:8"},
+                   "target_schedule": "0.8>0.45:4", "min_edge_px": 2.9},
         "inflate": {"enabled": False},
         "guidance": {"kind": "target"},
     },

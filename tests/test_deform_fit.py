@@ -6,12 +6,16 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
+import torch
 import trimesh
 
 from conftest import icosphere
 from radmesh.cli import main
 from radmesh.config import PRESETS, RunConfig
+from radmesh.errors import ConfigError
 from radmesh.guidance import make_guidance
+from radmesh.render import camera_lights, orbit_cameras, render_views
 from radmesh.run import Run
 
 SMALL = ["render.resolution=48", "render.views=3", "device=cpu"]
@@ -32,13 +36,35 @@ def test_fit_preset_values_validate_and_round_trip():
 def test_fit_preset_runs_and_reduces_the_loss(tmp_path):
     V, F = icosphere(2)
     target = tmp_path / "t.obj"
-    trimesh.Trimesh(V * [1.3, 0.9, 1.0], F, process=False).export(target)
+    trimesh.Trimesh(V * 1.3, F, process=False).export(target)
     cfg = RunConfig.preset("fit").with_overrides(
-        ["epochs=6", "remesh.every=3", f"guidance.target={target}", *SMALL])
-    run = Run((V, F), None, cfg, make_guidance("target", **cfg.guidance_options()))
-    losses = [run.step().loss for _ in range(cfg.epochs)]
+        ["epochs=6", "remesh.every=3", f"guidance.target={target}", "device=cpu",
+         "remesh.min_edge_px=20"])
+    g = make_guidance("target", **cfg.guidance_options())
+    run = Run((V, F), None, cfg, g)
+    for _ in range(cfg.epochs):
+        run.step()
     assert np.all(np.isfinite(run.vertices)) and run.remesh_count == 2
-    assert losses[-1] < 0.8 * losses[0], losses
+
+    def loss(X, T):        # the target loss on 6 fixed views around the equator and the poles
+        cams = orbit_cameras([0, 0, 0, 0, 80, -80], [0, 90, 180, 270, 0, 0], 4.0, 40.0)
+        lights = camera_lights(cams)
+        img, a = render_views(torch.as_tensor(X, dtype=torch.float32), T, cams, lights,
+                              resolution=48, return_alpha=True)
+        return float(g.loss(img, cameras=cams, lights=lights, alpha=a))
+
+    before, after = loss(V, F), loss(run.vertices, run.faces)
+    assert after < 0.75 * before, (before, after)
+    # the last remesh's target is the pixel floor (20 px here: the schedule alone would go finer)
+    floor = cfg.remesh.min_edge_px * cfg.render.pixel_size()
+    assert cfg.remesh.multiplier(2) * run.avglen < floor
+    assert run.last_target_length == pytest.approx(floor, rel=1e-12)
+
+
+def test_min_edge_px_validates():
+    with pytest.raises(ConfigError, match="remesh.min_edge_px"):
+        RunConfig.preset("fit").with_overrides(["remesh.min_edge_px=0"])
+    assert RunConfig.preset("local").remesh.min_edge_px is None
 
 
 def test_cli_run_with_fit_preset(tmp_path):

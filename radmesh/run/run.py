@@ -89,6 +89,8 @@ def _remesh(config: Any, V: np.ndarray, F: np.ndarray, sel: np.ndarray, *, index
     # schedule "once": the single (initial) remesh goes straight to the periodic run's last target
     L = float(remesh_target_length(rc, rc.final_index(config.epochs) if rc.schedule == "once" else index,
                                    avglen))
+    if rc.min_edge_px is not None:  # no finer than a few pixels of the training renders
+        L = max(L, rc.min_edge_px * config.render.pixel_size())
     sizing: Any = L
     if rc.sizing == "curvature":
         from radmesh.remesh.sizing import curvature_sizing
