@@ -32,7 +32,6 @@ import math
 import numbers
 import os
 import re
-import tempfile
 import tomllib
 import types
 import typing
@@ -892,21 +891,15 @@ class RunConfig(_Section):
         return _dump_toml(self.to_dict())
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the config atomically as JSON (``.json``) or TOML (``.toml``); returns the path."""
+        """Write the config atomically as JSON (``.json``) or TOML (``.toml``); returns the path.
+
+        The file gets mode 0o666 less the umask; a failed write raises ``RunError`` and keeps the
+        previous file."""
+        from radmesh.atomic import atomic_write_text
+
         p = Path(path)
         text = self.to_toml() if p.suffix.lower() == ".toml" else self.to_json() + "\n"
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=str(p.parent))
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, p)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        atomic_write_text(p, text)
         return p
 
     def validate(self, *, for_run: bool = False) -> "RunConfig":
