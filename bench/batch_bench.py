@@ -108,21 +108,26 @@ def main() -> None:
                     "--set", "render.resolution=16", "--set", "render.views=1", "--set", "device=cpu",
                     "--out", str(tmp / "warm-up")], check=True, stdout=subprocess.DEVNULL)
     seq, each = _sequential(jobs, tmp / "sequential")
-    rows = [("sequential (1 process, 1 thread)", seq, None, None, None, None)]
+    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each)), None, None, None, None)]
     for shared in (True, False):
         wall, start, rep, tasks = _sweep(jobs, tmp / ("shared" if shared else "home"), shared, tmp / "scratch")
         sched = (2 * (wall - start) - sum(tasks)) / n
         copy = (rep.overhead.get("copy_back", 0.0) + sum(r["timings"].get("pack", 0.0) for r in rep.runs.values())) / n
-        rows.append((f"radmesh batch, 2 workers × 1 CPU{'' if shared else ', --no-shared-fs'}", wall, start,
-                     rep.overhead.get("check", 0.0), sched, None if shared else copy))
+        rows.append((f"radmesh batch, 2 workers × 1 CPU{'' if shared else ', --no-shared-fs'}", wall,
+                     float(np.mean(tasks)), start, rep.overhead.get("check", 0.0), sched, None if shared else copy))
     print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}²; "
           f"sequential per run {np.mean(each):.2f} s (first {each[0]:.2f} s)")
     print()
-    print("| mode | wall (s) | × sequential | Ray start-up (s) | worker check (s) | scheduling / run (s) | copy-back / run (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for name, wall, start, check, sched, copy in rows:
+    print("| mode | wall (s) | × sequential | run + eval, mean (s) | Ray start-up (s) | worker check (s) | "
+          "scheduling / run (s) | copy-back / run (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name, wall, task, start, check, sched, copy in rows:
         f = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
-        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {f(start)} | {f(check)} | {f(sched)} | {f(copy)} |")
+        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {task:.2f} | {f(start)} | {f(check)} | {f(sched)} | "
+              f"{f(copy)} |")
+    import os
+
+    print(f"\nload average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
     print()
     print("goal: batch wall ≤ 0.60 × sequential; overhead (start-up / runs + scheduling + copy-back) ≤ 2 s per run")
 

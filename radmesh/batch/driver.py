@@ -444,6 +444,7 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
         bar.close()
         for ref in list(pending):
             ray.cancel(ref, force=True)
+        ray.kill(board)
         overhead["copy_back"] = copy_s
 
 
