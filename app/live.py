@@ -39,16 +39,16 @@ class LiveDisplay:
             if u.renders is not None:
                 self.renders, self._renders_dirty = u.renders, True
             if u.kind in ("stopped", "done"):
-                if self.live and self.node_id == self.worker_node:
+                if self.shown.live and self.shown.node_id == self.worker_node:
                     self.show_node(self.worker_node, -1)
                 continue
-            if u.vertices is None or not (self.live and self.node_id == self.worker_node):
+            if u.vertices is None or not (self.shown.live and self.shown.node_id == self.worker_node):
                 continue
             inv = self.worker_norm.inverse if self.worker_norm is not None else (lambda x: x)
             Vu = inv(u.vertices)
-            full = u.faces is not None or u.kind == "started" or (self._pending is None and len(Vu) != len(self.V))
+            full = u.faces is not None or u.kind == "started" or (self._pending is None and len(Vu) != len(self.shown.V))
             if full:
-                self._pending = {"full": True, "V": Vu, "F": u.faces if u.faces is not None else self.F,
+                self._pending = {"full": True, "V": Vu, "F": u.faces if u.faces is not None else self.shown.F,
                                  "sel": u.selection, "layers": dict(u.layers or {}),
                                  "oxyz": None if u.original_xyz is None else inv(u.original_xyz)}
                 force = force or u.kind == "started"
@@ -62,8 +62,8 @@ class LiveDisplay:
             self._apply_pending()
         # the timeline grows only at a snapshot or the end (it reads the session folder: not every frame)
         grew = any(u.snapshot is not None or u.kind in ("started", "stopped", "done") for u in ups)
-        if grew and self.live and self.session is not None and self.node_id == self.worker_node:
-            self.tl_index = max(0, len(self.session.timeline(self.node_id)) - 1)
+        if grew and self.shown.live and self.session is not None and self.shown.node_id == self.worker_node:
+            self.shown.tl_index = max(0, len(self.session.timeline(self.shown.node_id)) - 1)
         return len(ups)
 
     def _note_update(self, u: Any) -> None:
@@ -95,12 +95,12 @@ class LiveDisplay:
         if p is None:
             return
         if p["full"]:
-            self.layers, self.original_xyz = {}, None
+            self.shown.layers, self.shown.original_xyz = {}, None
             self._live_uvs(p["F"], p["layers"], p["sel"])
             if p["sel"] is not None:
-                self.node_selection = np.asarray(p["sel"], bool)
-            elif self.node_selection is not None and len(self.node_selection) != len(p["V"]):
-                self.node_selection = None
+                self.shown.node_selection = np.asarray(p["sel"], bool)
+            elif self.shown.node_selection is not None and len(self.shown.node_selection) != len(p["V"]):
+                self.shown.node_selection = None
             self.set_mesh(p["V"], p["F"], np.zeros(len(p["V"]), bool))
             self.set_layers(p["layers"], p["oxyz"])
         else:
@@ -113,16 +113,16 @@ class LiveDisplay:
     def _live_uvs(self, F: np.ndarray, layers: dict, selection: np.ndarray | None) -> None:
         """Kept input UVs for a live mesh (from the update's face_origin layer and selection)."""
         s = self.session
-        self.unwrapped = False
+        self.shown.unwrapped = False
         if s is None or s.corner_uvs is None or "face_origin" not in layers or selection is None:
-            self.uv = self.uv_kept = None
+            self.shown.uv = self.shown.uv_kept = None
             return
         try:
-            self.uv, self.uv_kept = s.live_uvs(self.worker_node, np.asarray(F), layers["face_origin"], selection)
-            self.texture = s.texture()
+            self.shown.uv, self.shown.uv_kept = s.live_uvs(self.worker_node, np.asarray(F), layers["face_origin"], selection)
+            self.shown.texture = s.texture()
         except RadmeshError as e:
             self.error(str(e))
-            self.uv = self.uv_kept = None
+            self.shown.uv = self.shown.uv_kept = None
 
     def _show_renders(self) -> None:
         import polyscope as ps

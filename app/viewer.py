@@ -29,6 +29,7 @@ from app.options import ViewerOptions
 from app.panels import Panels
 from app.render_threads import lower_render_thread_priority
 from app.scene import CORR, LAYER_SELECTION, MESH
+from app.state import Controls, Shown
 from app.selection_ops import grow_geodesic
 from app.window import WindowEvents
 from radmesh.errors import RadmeshError
@@ -40,6 +41,9 @@ __all__ = ["Viewer", "ViewerOptions"]
 
 class Viewer(Panels, LayersView, LiveDisplay):
     """State and panels of the viewer (the panels, layers and live display live in their mixins).
+
+    The UI state is in two records (:mod:`app.state`): ``ui`` (:class:`Controls`, the panels'
+    widget values) and ``shown`` (:class:`Shown`, what the scene shows); each panel receives both.
 
     Args:
         mesh_path: the mesh to open (None: the default mesh, unless ``session_dir`` holds a session).
@@ -55,36 +59,12 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.session: Session | None = None
         self.errors: list[str] = []
         self.status = ""
-        self.V = np.zeros((0, 3))
-        self.F = np.zeros((0, 3), np.int64)
-        self.selection = np.zeros(0, bool)         # the user's selection for the next edit
-        self.node_selection: np.ndarray | None = None   # the shown edit's own one, as remeshed
-        self.node_id = "original"
-        self.tl_index = 0
-        self.live = True            # follow the running edit's newest state
+        self.ui = Controls(mesh_path_text=str(mesh_path or self.opt.default_mesh),
+                           session_text=str(session_dir or ""))
+        self.shown = Shown()
         self.lasso = LassoTool()
-        self.visible_only = True
-        self.pick_mode = False
-        self.seed: int | None = None
-        self.grow_mode = 0          # 0 rings, 1 geodesic
-        self.grow_rings = 2
-        self.grow_radius = 0.1
-        self.wireframe = False
-        self.mesh_path_text = str(mesh_path or self.opt.default_mesh)
-        self.session_text = str(session_dir or "")
-        self.npy_text = "selection.npy"
-        self.export_text = "edited.obj"
-        self.prompt = ""
-        self.negative = ""
-        self.preset_idx = 0
-        self.presets = ["local", "global"]
         self.guidance: dict[str, str] = {}
         self.guidance_kinds: list[str] = []
-        self.guidance_idx = 0
-        self.target_text = ""
-        self.epochs = 30
-        self.adv = {"lr": 0.0, "lam": 0.0, "remesh_every": 0, "lr_schedule": "", "stage2_schedule": "",
-                    "extra": ""}
         self.worker: RunWorker | None = None
         self.worker_node: str | None = None
         self.worker_norm: Any = None
@@ -99,23 +79,12 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.in_screenshot = False
         self.item_rects: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {}
         self.panel_text: dict[str, Any] = {}      # what the panels last wrote (status, selection lines)
+        self.panel_rect: tuple[Any, Any] = ((0.0, 0.0), (0.0, 0.0))   # the side panel's position and size
         self.n_registrations = 0
         self.n_updates = 0
-        self._want_mouse = False
         # attribute layers, texture, correspondence view
         from radmesh.run.layers import ALL_LAYERS
 
-        self.layers: dict[str, np.ndarray] = {}
-        self.original_xyz: np.ndarray | None = None      # (V,3) user units, current faces
-        self.layer_idx = 0
-        self.fq_threshold = 0.3
-        self.fq_threshold_on = False
-        self.show_correspondence = False
-        self.uv: np.ndarray | None = None                # (F,3,2) shown corner UVs
-        self.texture: np.ndarray | None = None           # (H,W,C) uint8 shown atlas
-        self.uv_kept: np.ndarray | None = None
-        self.unwrapped = False
-        self.export_tex_text = "edited_textured.obj"
         self._all_layer_names = list(ALL_LAYERS)
         self.layer_refresh_seconds = 0.0
         self.n_layer_refreshes = 0
@@ -139,7 +108,6 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self._old_switch: float | None = None  # sys.getswitchinterval() before attach
         self._panel_fit: tuple[int, int] | None = None   # window size the panel was fitted to
         self.compare = CompareView()          # side-by-side comparison of edits
-        self.compare_marks: list[str] = []    # nodes ticked in the edit tree
         self._before_compare: tuple[str, int, bool] | None = None
         self._load_guidance_list()
         self._open_initial(mesh_path, session_dir)
@@ -163,11 +131,10 @@ class Viewer(Panels, LayersView, LiveDisplay):
             return False
         self._stop_worker()
         self.session = session
-        self.compare_marks = []
-        self.mesh_path_text = str(path)
+        self.ui.compare_marks = []
+        self.ui.mesh_path_text = str(path)
         self.show_node("original", 0)
         self.note(f"opened {path} ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)")
-        self._home = True
         return True
 
     def open_session(self, directory: str | Path) -> bool:
@@ -178,8 +145,8 @@ class Viewer(Panels, LayersView, LiveDisplay):
             return False
         self._stop_worker()
         self.session = s
-        self.compare_marks = []
-        self.session_text = str(directory)
+        self.ui.compare_marks = []
+        self.ui.session_text = str(directory)
         self.show_node(s.current, -1)
         self.note(f"opened session {directory} ({len(s.nodes)} nodes)")
         return True
@@ -205,7 +172,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
         self.guidance_kinds = list(self.guidance)
         ok = [i for i, k in enumerate(self.guidance_kinds) if self.guidance_ok(k)]
         pref = [i for i in ok if self.guidance_kinds[i] == "target"]
-        self.guidance_idx = (pref or ok or [0])[0] if self.guidance_kinds else 0
+        self.ui.guidance_idx = (pref or ok or [0])[0] if self.guidance_kinds else 0
 
     def guidance_ok(self, kind: str) -> bool:
         """Whether ``available_guidance()`` reported the kind as runnable here."""
@@ -232,12 +199,12 @@ class Viewer(Panels, LayersView, LiveDisplay):
         except RadmeshError as e:
             self.error(str(e))
             return
-        self.node_id, self.tl_index = node_id, index
-        self.live = index == len(tl) - 1
-        self.layers, self.original_xyz = {}, None
+        self.shown.node_id, self.shown.tl_index = node_id, index
+        self.shown.live = index == len(tl) - 1
+        self.shown.layers, self.shown.original_xyz = {}, None
         self._pending = None
         self._set_entry_uvs(node_id, index, len(g.faces))
-        self.node_selection = None if self.session.nodes[node_id].is_root else np.asarray(g.selection, bool)
+        self.shown.node_selection = None if self.session.nodes[node_id].is_root else np.asarray(g.selection, bool)
         self.set_mesh(g.vertices, g.faces, np.zeros(len(g.vertices), bool))
         self.set_layers(g.layers, g.original_xyz)
 
@@ -245,12 +212,12 @@ class Viewer(Panels, LayersView, LiveDisplay):
         """Register new connectivity (re-registers the polyscope mesh and its quantities)."""
         import polyscope as ps
 
-        self.V = np.asarray(V, np.float64)
-        self.F = np.asarray(F, np.int64)
-        self.selection = np.zeros(len(V), bool) if selection is None else np.asarray(selection, bool).copy()
-        self.seed = None
-        m = ps.register_surface_mesh(MESH, self.V, self.F, smooth_shade=True,
-                                     edge_width=1.0 if self.wireframe else 0.0)
+        self.shown.V = np.asarray(V, np.float64)
+        self.shown.F = np.asarray(F, np.int64)
+        self.shown.selection = np.zeros(len(V), bool) if selection is None else np.asarray(selection, bool).copy()
+        self.shown.seed = None
+        m = ps.register_surface_mesh(MESH, self.shown.V, self.shown.F, smooth_shade=True,
+                                     edge_width=1.0 if self.ui.wireframe else 0.0)
         m.set_selection_mode("vertices_only")
         m.set_enabled(not self.compare.active)
         self.n_registrations += 1
@@ -261,8 +228,8 @@ class Viewer(Panels, LayersView, LiveDisplay):
     def update_positions(self, V: np.ndarray) -> None:
         import polyscope as ps
 
-        self.V = np.asarray(V, np.float64)
-        ps.get_surface_mesh(MESH).update_vertex_positions(self.V)
+        self.shown.V = np.asarray(V, np.float64)
+        ps.get_surface_mesh(MESH).update_vertex_positions(self.shown.V)
         self.n_updates += 1
 
     # ------------------------------------------------------------------------------ layers
@@ -272,12 +239,12 @@ class Viewer(Panels, LayersView, LiveDisplay):
     def set_selection(self, mask: np.ndarray, event: str | None = None) -> None:
         """Set the next edit's selection; ``event`` (e.g. "cleared") goes to the status line with
         the count."""
-        self.selection = np.asarray(mask, bool).copy()
+        self.shown.selection = np.asarray(mask, bool).copy()
         if event:
-            self.note(f"selection {event}: {int(self.selection.sum())} / {len(self.selection)} vertices")
+            self.note(f"selection {event}: {int(self.shown.selection.sum())} / {len(self.shown.selection)} vertices")
         if self.layer_shown != LAYER_SELECTION:       # editing the selection: show it
-            self.layer_idx = 0
-            self.fq_threshold_on = False
+            self.ui.layer_idx = 0
+            self.ui.fq_threshold_on = False
         self._refresh_selection()
 
     # ------------------------------------------------------------------------------ selection
@@ -285,8 +252,8 @@ class Viewer(Panels, LayersView, LiveDisplay):
         """Add (or subtract) the visible vertices inside ``polygon`` (window pixels). Returns the
         number of vertices the lasso hit."""
         cam = cam or CameraView.from_polyscope()
-        hit = lasso_select(self.V, self.F, polygon, cam, visible_only=self.visible_only)
-        sel = self.selection | hit if mode == "add" else self.selection & ~hit
+        hit = lasso_select(self.shown.V, self.shown.F, polygon, cam, visible_only=self.ui.visible_only)
+        sel = self.shown.selection | hit if mode == "add" else self.shown.selection & ~hit
         self.set_selection(sel)
         self.note(f"lasso {mode}: {int(hit.sum())} vertices; {int(sel.sum())} selected")
         return int(hit.sum())
@@ -301,26 +268,26 @@ class Viewer(Panels, LayersView, LiveDisplay):
         idx = int(d["index"])
         if d.get("element_type") == "face":
             b = np.asarray(d.get("bary_coords", [1, 0, 0]))
-            idx = int(self.F[idx][int(np.argmax(b))])
+            idx = int(self.shown.F[idx][int(np.argmax(b))])
         elif d.get("element_type") != "vertex":
             return None
-        self.seed = idx
-        self.set_selection(self.selection | (np.arange(len(self.V)) == idx))
+        self.shown.seed = idx
+        self.set_selection(self.shown.selection | (np.arange(len(self.shown.V)) == idx))
         self.note(f"seed vertex {idx}")
         return idx
 
     def grow(self) -> None:
-        seeds = self.selection.copy()
-        if not seeds.any() and self.seed is not None:
-            seeds[self.seed] = True
+        seeds = self.shown.selection.copy()
+        if not seeds.any() and self.shown.seed is not None:
+            seeds[self.shown.seed] = True
         if not seeds.any():
             self.error("pick a seed vertex (enable 'Click to pick seed' and click the mesh) or lasso first")
             return
-        if self.grow_mode == 0:
-            sel = grow_selection(self.F, seeds, self.grow_rings)
+        if self.ui.grow_mode == 0:
+            sel = grow_selection(self.shown.F, seeds, self.ui.grow_rings)
         else:
-            scale = float(np.ptp(self.V, axis=0).max())
-            sel = grow_geodesic(self.V, self.F, seeds, self.grow_radius * scale)
+            scale = float(np.ptp(self.shown.V, axis=0).max())
+            sel = grow_geodesic(self.shown.V, self.shown.F, seeds, self.ui.grow_radius * scale)
         self.set_selection(sel, "grown")
 
     # ------------------------------------------------------------------------------ compare
@@ -340,9 +307,9 @@ class Viewer(Panels, LayersView, LiveDisplay):
             self.error(f"cannot compare: {e}")
             return False
         if self._before_compare is None:
-            self._before_compare = (self.node_id, self.tl_index, self.live)
-        self.live = False
-        self.compare.set_wireframe(self.wireframe)
+            self._before_compare = (self.shown.node_id, self.shown.tl_index, self.shown.live)
+        self.shown.live = False
+        self.compare.set_wireframe(self.ui.wireframe)
         for name in (MESH, CORR):
             if ps.has_surface_mesh(name):
                 ps.get_surface_mesh(name).set_enabled(False)
@@ -354,7 +321,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
     def compare_siblings(self, node_id: str | None = None) -> bool:
         """Compare an edit with its siblings (the other edits branched from the same parent)."""
         assert self.session is not None
-        nid = node_id or self.node_id
+        nid = node_id or self.shown.node_id
         node = self.session.nodes[nid]
         if node.is_root:
             self.error("the original has no siblings: show an edit, then compare it with its siblings")
@@ -388,17 +355,17 @@ class Viewer(Panels, LayersView, LiveDisplay):
     # ------------------------------------------------------------------------------ runs
     def overrides(self) -> list[str]:
         out = []
-        if self.adv["lr"] > 0:
-            out.append(f"optim.lr={self.adv['lr']}")
-        if self.adv["lam"] > 0:
-            out.append(f"deform.lam={self.adv['lam']}")
-        if self.adv["remesh_every"] > 0:
-            out.append(f"remesh.every={int(self.adv['remesh_every'])}")
-        if self.adv["lr_schedule"].strip():
-            out.append(f"optim.lr_schedule={self.adv['lr_schedule'].strip()}")
-        if self.adv["stage2_schedule"].strip():
-            out.append(f"guidance.stage2_schedule={self.adv['stage2_schedule'].strip()}")
-        out += [o.strip() for o in self.adv["extra"].split(";") if o.strip()]
+        if self.ui.adv["lr"] > 0:
+            out.append(f"optim.lr={self.ui.adv['lr']}")
+        if self.ui.adv["lam"] > 0:
+            out.append(f"deform.lam={self.ui.adv['lam']}")
+        if self.ui.adv["remesh_every"] > 0:
+            out.append(f"remesh.every={int(self.ui.adv['remesh_every'])}")
+        if self.ui.adv["lr_schedule"].strip():
+            out.append(f"optim.lr_schedule={self.ui.adv['lr_schedule'].strip()}")
+        if self.ui.adv["stage2_schedule"].strip():
+            out.append(f"guidance.stage2_schedule={self.ui.adv['stage2_schedule'].strip()}")
+        out += [o.strip() for o in self.ui.adv["extra"].split(";") if o.strip()]
         return out
 
     def start_grow(self, guidance_factory: Any = None) -> bool:
@@ -408,16 +375,16 @@ class Viewer(Panels, LayersView, LiveDisplay):
         if self.worker is not None and self.worker.alive:
             self.error("a run is already going: Stop it first (or wait for it to finish)")
             return False
-        kind = self.guidance_kinds[self.guidance_idx] if self.guidance_kinds else "target"
+        kind = self.guidance_kinds[self.ui.guidance_idx] if self.guidance_kinds else "target"
         if not self.guidance_ok(kind):
             self.error(f"guidance {kind!r} cannot run here: {self.guidance.get(kind)}")
             return False
-        sel = self.selection if self.selection.any() and not self.selection.all() else None
-        preset = self.presets[self.preset_idx] if sel is not None else "global"
+        sel = self.shown.selection if self.shown.selection.any() and not self.shown.selection.all() else None
+        preset = self.ui.presets[self.ui.preset_idx] if sel is not None else "global"
         try:
-            node = self.session.new_edit(self.node_id, self.tl_index, selection=sel, prompt=self.prompt,
-                                         negative_prompt=self.negative, preset=preset, guidance=kind,
-                                         target=self.target_text or None, epochs=int(self.epochs),
+            node = self.session.new_edit(self.shown.node_id, self.shown.tl_index, selection=sel, prompt=self.ui.prompt,
+                                         negative_prompt=self.ui.negative, preset=preset, guidance=kind,
+                                         target=self.ui.target_text or None, epochs=int(self.ui.epochs),
                                          overrides=self.overrides())
             self.worker = self.session.start(node.id, guidance_factory=guidance_factory,
                                              torch_threads=self.opt.torch_threads,
@@ -429,23 +396,23 @@ class Viewer(Panels, LayersView, LiveDisplay):
             return False
         self.worker_node = node.id
         self.worker_norm = None
-        self.node_id, self.tl_index, self.live = node.id, 0, True
-        self.losses, self.epoch, self.total_epochs = [], 0, int(self.epochs)
+        self.shown.node_id, self.shown.tl_index, self.shown.live = node.id, 0, True
+        self.losses, self.epoch, self.total_epochs = [], 0, int(self.ui.epochs)
         self.note(f"starting {node.label()}")
         return True
 
     def resume_node(self) -> bool:
         assert self.session is not None
         try:
-            self.worker = self.session.resume(self.node_id, torch_threads=self.opt.torch_threads,
+            self.worker = self.session.resume(self.shown.node_id, torch_threads=self.opt.torch_threads,
                                               queue_size=self.opt.queue_size,
                                               costly_layers_every=self.opt.costly_layers_every,
                                               worker=self.opt.worker)
         except RadmeshError as e:
             self.error(f"{type(e).__name__}: {e}")
             return False
-        self.worker_node, self.worker_norm, self.live = self.node_id, None, True
-        self.note(f"continuing {self.session.nodes[self.node_id].label()}")
+        self.worker_node, self.worker_norm, self.shown.live = self.shown.node_id, None, True
+        self.note(f"continuing {self.session.nodes[self.shown.node_id].label()}")
         return True
 
     def pause_run(self) -> None:
@@ -512,7 +479,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
                 dl.AddPolyline(pts, col, psim.ImDrawFlags_Closed, 2.0)
         if res is not None:
             self.apply_lasso(*res)
-        elif (self.pick_mode and psim.IsMouseReleased(0) and not io.WantCaptureMouse and not io.KeyCtrl
+        elif (self.ui.pick_mode and psim.IsMouseReleased(0) and not io.WantCaptureMouse and not io.KeyCtrl
               and not io.KeyShift):
             dx, dy = psim.GetMouseDragDelta(0, 0.0)
             if abs(dx) + abs(dy) < 3:
@@ -521,8 +488,8 @@ class Viewer(Panels, LayersView, LiveDisplay):
     def save_session(self) -> None:
         assert self.session is not None
         try:
-            d = self.session.save(self.session_text.strip() or None)
-            self.session_text = str(d)
+            d = self.session.save(self.ui.session_text.strip() or None)
+            self.ui.session_text = str(d)
             self.note(f"session saved to {d}")
         except RadmeshError as e:
             self.error(str(e))
@@ -530,7 +497,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
     def export(self) -> None:
         assert self.session is not None
         try:
-            p = self.session.export(self.node_id, self.export_text, self.tl_index)
+            p = self.session.export(self.shown.node_id, self.ui.export_text, self.shown.tl_index)
             self.note(f"exported {p}")
         except (RadmeshError, OSError) as e:
             self.error(f"export failed: {e}")

@@ -176,10 +176,10 @@ def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer:
                ViewerOptions(torch_threads=threads, costly_layers_every=costly_every, worker=worker, **opts))
     v.attach()
     v.set_selection(np.load(REPO / "assets/spot_back_selection.npy"))
-    v.guidance_idx = v.guidance_kinds.index("target")
-    v.target_text = str(REPO / "assets/spot_hump_target.obj")
-    v.epochs = epochs
-    v.adv["extra"] = "; ".join(OVERRIDES)
+    v.ui.guidance_idx = v.guidance_kinds.index("target")
+    v.ui.target_text = str(REPO / "assets/spot_hump_target.obj")
+    v.ui.epochs = epochs
+    v.ui.adv["extra"] = "; ".join(OVERRIDES)
     assert v.start_grow(), v.errors
     if layer != "none":
         v.show_layer(layer)
@@ -213,7 +213,7 @@ def gui(epochs: int, backend: str, threads: int, window: tuple[int, int], layer:
     w = v.worker
     out = {"median": float(np.median(times) * 1e3), "p95": float(np.percentile(times, 95) * 1e3), "eps": eps,
            "fps": len(times) / max(clock["t_last"] - clock["t_first"], 1e-9),
-           "faces": len(v.F), "worker_layer_ms": 1e3 * w.layer_seconds / max(w.epochs_stepped, 1),
+           "faces": len(v.shown.F), "worker_layer_ms": 1e3 * w.layer_seconds / max(w.epochs_stepped, 1),
            "worker_step_ms": 1e3 * w.step_seconds / max(w.epochs_stepped, 1),
            "worker_put_ms": 1e3 * getattr(w, "put_seconds", float("nan")) / max(w.epochs_stepped, 1),
            "worker_snap_ms": 1e3 * getattr(w, "snapshot_seconds", float("nan")) / max(w.epochs_stepped, 1),

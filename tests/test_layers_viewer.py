@@ -62,10 +62,10 @@ def grown(gl, case, tmp_path_factory):
     v.attach()
     _tick(ps, 2)
     v.set_selection(sel)
-    v.guidance_idx = v.guidance_kinds.index("target")
-    v.target_text = str(d / "target.obj")
-    v.epochs = 9
-    v.adv["extra"] = FAST
+    v.ui.guidance_idx = v.guidance_kinds.index("target")
+    v.ui.target_text = str(d / "target.obj")
+    v.ui.epochs = 9
+    v.ui.adv["extra"] = FAST
     v.show_layer("face_quality")
     assert v.start_grow(), v.errors
     record = []          # per frame: (epoch, n faces, layer lengths ok, costly present, layer names)
@@ -85,11 +85,11 @@ def grown(gl, case, tmp_path_factory):
         ps.frame_tick()
         fq_pub = [u.layers["face_quality"] for u in updates[n:] if u.layers and "face_quality" in u.layers]
         if fq_pub:
-            shown_ok.append(np.array_equal(v.layers.get("face_quality"), fq_pub[-1]))
-        if v.layers:
-            nv, nf = len(v.V), len(v.F)
-            ok = all(len(a) == (nf if k in FACE_LAYERS else nv) for k, a in v.layers.items())
-            record.append((v.epoch, nf, ok, all(c in v.layers for c in COSTLY), set(v.layers)))
+            shown_ok.append(np.array_equal(v.shown.layers.get("face_quality"), fq_pub[-1]))
+        if v.shown.layers:
+            nv, nf = len(v.shown.V), len(v.shown.F)
+            ok = all(len(a) == (nf if k in FACE_LAYERS else nv) for k, a in v.shown.layers.items())
+            record.append((v.epoch, nf, ok, all(c in v.shown.layers for c in COSTLY), set(v.shown.layers)))
         time.sleep(0.02)
         assert time.perf_counter() - t0 < 300, v.errors
     v.drain()
@@ -152,18 +152,18 @@ def test_scrubbed_snapshot_shows_its_saved_layers(grown):
     for i, s in enumerate(snaps):
         v.show_node(node, i)
         disk = load_snapshot(tl[i].path).layers
-        assert set(v.layers) == set(disk) == set(ALL_LAYERS)
+        assert set(v.shown.layers) == set(disk) == set(ALL_LAYERS)
         for k in ALL_LAYERS:
-            assert np.array_equal(v.layers[k], disk[k]), k
-            assert np.array_equal(v.layers[k], s.layers[k]), k
-        assert len(v.layers["face_quality"]) == len(v.F) == s.n_faces
-        assert np.array_equal(v.layers["face_origin"], s.face_origin.astype(float))
+            assert np.array_equal(v.shown.layers[k], disk[k]), k
+            assert np.array_equal(v.shown.layers[k], s.layers[k]), k
+        assert len(v.shown.layers["face_quality"]) == len(v.shown.F) == s.n_faces
+        assert np.array_equal(v.shown.layers["face_origin"], s.face_origin.astype(float))
         # the correspondence view of that snapshot: its original-surface points, in user units
-        assert np.allclose(v.original_xyz, run.normalization.inverse(s.original_xyz), atol=1e-12)
+        assert np.allclose(v.shown.original_xyz, run.normalization.inverse(s.original_xyz), atol=1e-12)
     # the last entry (the result) carries the final layers too
     v.show_node(node, -1)
-    assert np.allclose(v.layers["face_quality"], face_quality(v.V, v.F), atol=1e-9)
-    assert len(v.layers["scale"]) == len(v.V)
+    assert np.allclose(v.shown.layers["face_quality"], face_quality(v.shown.V, v.shown.F), atol=1e-9)
+    assert len(v.shown.layers["scale"]) == len(v.shown.V)
 
 
 @pytest.mark.gui
@@ -173,10 +173,10 @@ def test_fq_heat_map_and_correspondence_view(gl, grown):
     from app.viewer import CORR, MESH
 
     v.show_node(v.worker_node, -1)
-    fq = v.layers["face_quality"]
-    v.fq_threshold = float(np.quantile(fq, 0.3))
-    assert v.fq_below == int((fq < v.fq_threshold).sum()) > 0
-    v.fq_threshold, v.fq_threshold_on = 1.01, True          # every face below: all red
+    fq = v.shown.layers["face_quality"]
+    v.ui.fq_threshold = float(np.quantile(fq, 0.3))
+    assert v.fq_below == int((fq < v.ui.fq_threshold).sum()) > 0
+    v.ui.fq_threshold, v.ui.fq_threshold_on = 1.01, True          # every face below: all red
     v._refresh_layers(correspondence=False)
     _tick(ps, 2)
     rgb, fg = _mesh_pixels(ps, v)
@@ -184,20 +184,20 @@ def test_fq_heat_map_and_correspondence_view(gl, grown):
     assert fg.sum() > 2000
     red = (px[:, 0] > px[:, 1] + 40) & (px[:, 0] > px[:, 2] + 40)
     assert red.mean() > 0.8
-    v.fq_threshold_on = False
+    v.ui.fq_threshold_on = False
     v.show_layer("preserved")
-    v.show_correspondence = True
+    v.ui.show_correspondence = True
     v._refresh_correspondence()
     assert ps.has_surface_mesh(CORR) and ps.has_surface_mesh(MESH)
     Vc = v.correspondence_vertices()
-    assert Vc.shape == v.V.shape
-    shift = Vc - v.original_xyz
-    assert np.allclose(shift, shift[0]) and shift[0, 0] > np.ptp(v.V[:, 0])
+    assert Vc.shape == v.shown.V.shape
+    shift = Vc - v.shown.original_xyz
+    assert np.allclose(shift, shift[0]) and shift[0, 0] > np.ptp(v.shown.V[:, 0])
     # the correspondence mesh sits on the original (undeformed) surface: radius SCALE around OFFSET
-    r = np.linalg.norm(v.original_xyz - OFFSET, axis=1)
+    r = np.linalg.norm(v.shown.original_xyz - OFFSET, axis=1)
     assert np.abs(r - SCALE).max() < 0.03 * SCALE
-    assert np.abs(np.linalg.norm(v.V - OFFSET, axis=1) - SCALE).max() > 0.05 * SCALE   # the edit grew
-    v.show_correspondence = False
+    assert np.abs(np.linalg.norm(v.shown.V - OFFSET, axis=1) - SCALE).max() > 0.05 * SCALE   # the edit grew
+    v.ui.show_correspondence = False
     v._refresh_correspondence()
     assert not ps.has_surface_mesh(CORR)
 
@@ -211,7 +211,7 @@ def test_textured_display_unwrap_and_export(gl, grown, case, tmp_path):
 
     # the original, textured: mesh pixels carry the checker's colours (not grey shading)
     v.show_node("original", 0)
-    assert v.uv is not None and v.texture is not None
+    assert v.shown.uv is not None and v.shown.texture is not None
     v.show_layer("texture")
     _tick(ps, 2)
     rgb, fg = _mesh_pixels(ps, v)
@@ -226,21 +226,21 @@ def test_textured_display_unwrap_and_export(gl, grown, case, tmp_path):
     # the edit's result: kept UVs, then Unwrap new geometry gives every face UVs in [0,1]
     node = v.worker_node
     v.show_node(node, -1)
-    kept = v.uv_kept.copy()
+    kept = v.shown.uv_kept.copy()
     orig_uv = v.session.corner_uvs
     g = v.session.geometry(node, -1)
-    assert np.array_equal(v.uv[kept], orig_uv[g.uv_origin[kept]])
+    assert np.array_equal(v.shown.uv[kept], orig_uv[g.uv_origin[kept]])
     assert v.unwrap_new_geometry(), v.errors
-    assert v.unwrapped and v.layer_shown == "texture"
-    assert np.array_equal(v.uv[kept], orig_uv[g.uv_origin[kept]])
-    assert v.uv.min() >= 0 and v.uv.max() <= 1
-    assert np.any(v.texture != load_texture(d / "sphere.png"))
-    v.export_tex_text = str(tmp_path / "out.obj")
+    assert v.shown.unwrapped and v.layer_shown == "texture"
+    assert np.array_equal(v.shown.uv[kept], orig_uv[g.uv_origin[kept]])
+    assert v.shown.uv.min() >= 0 and v.shown.uv.max() <= 1
+    assert np.any(v.shown.texture != load_texture(d / "sphere.png"))
+    v.ui.export_tex_text = str(tmp_path / "out.obj")
     obj = v.export_textured()
     assert obj is not None and (tmp_path / "out.mtl").exists() and (tmp_path / "out.png").exists()
     back = load_mesh(obj)
-    assert np.array_equal(back.corner_uvs, v.uv)
-    assert np.allclose(back.vertices[back.faces], v.V[v.F], atol=1e-12)
+    assert np.array_equal(back.corner_uvs, v.shown.uv)
+    assert np.allclose(back.vertices[back.faces], v.shown.V[v.shown.F], atol=1e-12)
 
 
 
@@ -257,10 +257,10 @@ def test_throttled_refresh_still_shows_the_final_state(gl, case, tmp_path):
     try:
         _tick(ps)
         v.set_selection(sel)
-        v.guidance_idx = v.guidance_kinds.index("target")
-        v.target_text = str(d / "target.obj")
-        v.epochs = 6
-        v.adv["extra"] = FAST
+        v.ui.guidance_idx = v.guidance_kinds.index("target")
+        v.ui.target_text = str(d / "target.obj")
+        v.ui.epochs = 6
+        v.ui.adv["extra"] = FAST
         assert v.start_grow(), v.errors
         regs, ups = v.n_registrations, v.n_updates
         t0 = time.perf_counter()
@@ -275,9 +275,9 @@ def test_throttled_refresh_still_shows_the_final_state(gl, case, tmp_path):
         assert v.n_updates == ups                         # but no streamed position was uploaded
         assert v.n_registrations - regs <= 2              # the start, then the final result
         run = v.worker.run
-        assert np.allclose(v.V, run.normalization.inverse(run.vertices), atol=1e-9)
-        assert len(v.F) == len(run.faces) and np.array_equal(v.F, run.faces)
-        assert np.allclose(v.layers["face_quality"], face_quality(v.V, v.F), atol=1e-9)
+        assert np.allclose(v.shown.V, run.normalization.inverse(run.vertices), atol=1e-9)
+        assert len(v.shown.F) == len(run.faces) and np.array_equal(v.shown.F, run.faces)
+        assert np.allclose(v.shown.layers["face_quality"], face_quality(v.shown.V, v.shown.F), atol=1e-9)
     finally:
         v.close()
         ps.clear_user_callback()

@@ -76,7 +76,7 @@ def viewer(gl, tmp_path):
     ps.remove_everything()
     v = Viewer(SPOT, tmp_path / "session")
     v.attach()
-    c = (v.V.min(0) + v.V.max(0)) / 2
+    c = (v.shown.V.min(0) + v.shown.V.max(0)) / 2
     d = np.array([1.5, 0.45, 1.1])
     ps.look_at(tuple(c + 3.2 * d / np.linalg.norm(d)), tuple(c))
     for _ in range(3):
@@ -199,13 +199,13 @@ def test_lasso_injected_matches_ground_truth(gl, viewer):
     v = viewer
     view0 = np.asarray(ps.get_camera_view_matrix()).copy()
     from app.camera import CameraView, project_to_screen
-    xy, _ = project_to_screen(v.V, CameraView.from_polyscope())
+    xy, _ = project_to_screen(v.shown.V, CameraView.from_polyscope())
     c = xy.mean(0)
     poly = _circle(c + [60, 0], 260)
     _lasso(ps, poly)
     assert np.array_equal(np.asarray(ps.get_camera_view_matrix()), view0), "Ctrl+drag moved the camera"
-    truth, robust, inside, _ = _ground_truth(ps, v.V, v.F, poly)
-    sel = v.selection
+    truth, robust, inside, _ = _ground_truth(ps, v.shown.V, v.shown.F, poly)
+    sel = v.shown.selection
     n_in = int(inside.sum())
     assert n_in > 1500 and (inside & robust).sum() > 400
     assert (inside & robust & ~truth).sum() > 100, "the view must hide many in-lasso vertices"
@@ -215,12 +215,12 @@ def test_lasso_injected_matches_ground_truth(gl, viewer):
     assert not sel[~inside & robust].any() and 0.2 * n_in < sel.sum() < 0.8 * n_in
     # Shift+drag subtracts: a smaller lasso removes exactly its visible vertices
     poly2 = _circle(c + [60, 0], 90, 24)
-    truth2, robust2, _, _ = _ground_truth(ps, v.V, v.F, poly2)
+    truth2, robust2, _, _ = _ground_truth(ps, v.shown.V, v.shown.F, poly2)
     _lasso(ps, poly2, "shift")
     assert np.array_equal(np.asarray(ps.get_camera_view_matrix()), view0), "Shift+drag moved the camera"
     ok = robust & robust2
-    assert np.array_equal(v.selection[ok], (truth & ~truth2)[ok])
-    assert v.selection.sum() < sel.sum() - 50
+    assert np.array_equal(v.shown.selection[ok], (truth & ~truth2)[ok])
+    assert v.shown.selection.sum() < sel.sum() - 50
 
 
 @pytest.mark.gui
@@ -230,25 +230,25 @@ def test_pick_seed_and_ring_grow(gl, viewer):
     from app.camera import CameraView, project_to_screen
     from app.lasso import visible_vertices
     cam = CameraView.from_polyscope()
-    xy, _ = project_to_screen(v.V, cam)
-    vis = visible_vertices(v.V, v.F, cam)
+    xy, _ = project_to_screen(v.shown.V, cam)
+    vis = visible_vertices(v.shown.V, v.shown.F, cam)
     target = int(np.flatnonzero(vis)[len(np.flatnonzero(vis)) // 2])
-    v.pick_mode = True
+    v.ui.pick_mode = True
     _click(ps, xy[target])
-    assert v.seed is not None
-    assert np.linalg.norm(xy[v.seed] - xy[target]) < 6.0        # the vertex under the cursor
-    assert v.selection.sum() == 1
-    v.grow_rings, v.grow_mode = 2, 0
+    assert v.shown.seed is not None
+    assert np.linalg.norm(xy[v.shown.seed] - xy[target]) < 6.0        # the vertex under the cursor
+    assert v.shown.selection.sum() == 1
+    v.ui.grow_rings, v.ui.grow_mode = 2, 0
     _click_button(ps, v, "Grow selection")
-    m = trimesh.Trimesh(v.V, v.F, process=False)
-    ring = {v.seed}
+    m = trimesh.Trimesh(v.shown.V, v.shown.F, process=False)
+    ring = {v.shown.seed}
     for _ in range(2):
         ring |= {j for i in ring for j in m.vertex_neighbors[i]}
-    assert set(np.flatnonzero(v.selection)) == ring
+    assert set(np.flatnonzero(v.shown.selection)) == ring
     _click_button(ps, v, "Invert")
-    assert v.selection.sum() == len(v.V) - len(ring)
+    assert v.shown.selection.sum() == len(v.shown.V) - len(ring)
     _click_button(ps, v, "Clear")
-    assert v.selection.sum() == 0
+    assert v.shown.selection.sum() == 0
 
 
 @pytest.mark.gui
@@ -259,10 +259,10 @@ def test_screenshot_shows_mesh_selection_and_panels(gl, viewer):
     from app.camera import CameraView, project_to_screen
     from app.lasso import visible_vertices
     cam = CameraView.from_polyscope()
-    xy, _ = project_to_screen(v.V, cam)
+    xy, _ = project_to_screen(v.shown.V, cam)
     c = xy.mean(0)
     _lasso(ps, _circle(c + [60, 0], 80, 24))
-    assert v.selection.sum() > 50
+    assert v.shown.selection.sum() > 50
     _tick(ps, 2)
     v.in_screenshot = True
     try:
@@ -271,9 +271,9 @@ def test_screenshot_shows_mesh_selection_and_panels(gl, viewer):
         v.in_screenshot = False
     scene = ps.screenshot_to_buffer(transparent_bg=False, include_UI=False)
     assert ui.shape[:2] == scene.shape[:2]
-    vis = visible_vertices(v.V, v.F, cam)
-    s_idx = np.flatnonzero(v.selection & vis)
-    u_idx = np.flatnonzero(~v.selection & vis & (xy[:, 0] > 450))
+    vis = visible_vertices(v.shown.V, v.shown.F, cam)
+    s_idx = np.flatnonzero(v.shown.selection & vis)
+    u_idx = np.flatnonzero(~v.shown.selection & vis & (xy[:, 0] > 450))
     px = lambda i: scene[int(xy[i, 1]), int(xy[i, 0]), :3].astype(int)
     sel_px = np.array([px(i) for i in s_idx[:: max(1, len(s_idx) // 40)]])
     uns_px = np.array([px(i) for i in u_idx[:: max(1, len(u_idx) // 40)]])
@@ -295,10 +295,10 @@ def test_mesh_error_is_shown_not_raised(gl, viewer, tmp_path):
     ps = gl
     bad = tmp_path / "bad.obj"
     bad.write_text("v 0 0 0\nv 1 0 0\nf 1 2 7\n")
-    n0 = len(viewer.V)
+    n0 = len(viewer.shown.V)
     assert viewer.open_mesh(bad) is False
     assert viewer.errors and viewer.errors[-1].startswith("MeshError")
-    assert len(viewer.V) == n0          # the previous mesh stays
+    assert len(viewer.shown.V) == n0          # the previous mesh stays
     _tick(ps, 2)                        # and the UI keeps drawing
     from app.viewer import Viewer
     v2 = Viewer(tmp_path / "missing.obj", tmp_path / "s2")

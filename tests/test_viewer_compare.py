@@ -118,8 +118,8 @@ def test_compare_siblings_from_the_panel(gl, viewer, tree):
     _click_button(ps, v, "End comparison")
     _tick(ps)
     assert not v.compare.active and not any(ps.has_surface_mesh(PREFIX + n) for n in (e1, e2))
-    assert ps.get_surface_mesh("mesh").is_enabled() and v.node_id == e1
-    assert len(v.F) == len(v.session.geometry(e1, -1).faces)
+    assert ps.get_surface_mesh("mesh").is_enabled() and v.shown.node_id == e1
+    assert len(v.shown.F) == len(v.session.geometry(e1, -1).faces)
 
 
 @pytest.mark.gui
@@ -136,7 +136,7 @@ def test_compare_ticked_nodes_and_screenshot(gl, viewer, tree, tmp_path):
         (x0, y0), (x1, y1) = v.item_rects[f"tick {nid}"]
         assert py <= y0 and y1 <= min(py + ph, H), f"the tick box of {nid} is outside the panel"
         _click(ps, ((x0 + x1) / 2, (y0 + y1) / 2))
-    assert v.compare_marks == [e3, "original"]
+    assert v.ui.compare_marks == [e3, "original"]
     _tick(ps)
     _click_button(ps, v, "Compare ticked (2)")
     _tick(ps, 3)
@@ -164,7 +164,7 @@ def test_compare_ticked_nodes_and_screenshot(gl, viewer, tree, tmp_path):
     (x0, y0), (x1, y1) = v.item_rects[f"node {e2}"]
     _click(ps, ((x0 + x1) / 2 + 40, (y0 + y1) / 2))
     _tick(ps)
-    assert not v.compare.active and v.node_id == e2
+    assert not v.compare.active and v.shown.node_id == e2
 
 
 @pytest.mark.gui

@@ -103,7 +103,7 @@ def _child(scenario: str, out: str) -> int:
     v = Viewer(SPOT, Path(out).parent / "session", ViewerOptions(idle_fps=1.0, interact_s=0.3))
     v.attach()
     assert v.events is not None, "no GLFW event stream"
-    c = (v.V.min(0) + v.V.max(0)) / 2
+    c = (v.shown.V.min(0) + v.shown.V.max(0)) / 2
     d = np.array([1.5, 0.45, 1.1])
     ps.look_at(tuple(c + 3.2 * d / np.linalg.norm(d)), tuple(c))
     for _ in range(3):
@@ -111,8 +111,8 @@ def _child(scenario: str, out: str) -> int:
     ox, oy = _window_origin()
     res: dict = {}
     if scenario == "lasso":
-        v.visible_only = False
-        xy = screen_xy(ps, v.V)
+        v.ui.visible_only = False
+        xy = screen_xy(ps, v.shown.V)
         poly = star(xy.mean(0) + [80, 0], 230, 95)
         xt.move(ox + poly[0, 0], oy + poly[0, 1])
         xt.ctrl(True)
@@ -134,7 +134,7 @@ def _child(scenario: str, out: str) -> int:
         xt.sync()
         ps.frame_tick()
         p = ps.get_view_camera_parameters()
-        np.savez(out, selection=v.selection, V=v.V, poly=poly, view=np.asarray(p.get_view_mat()),
+        np.savez(out, selection=v.shown.selection, V=v.shown.V, poly=poly, view=np.asarray(p.get_view_mat()),
                  fov=p.get_fov_vertical_deg(), wh=np.asarray(ps.get_window_size()))
         res["frames"] = v.frames - frames0
     elif scenario == "idle":

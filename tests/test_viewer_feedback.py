@@ -35,19 +35,19 @@ def test_selection_panel_and_status_follow_the_run(gl, sphere_case):
     try:
         _tick(ps, 2)
         n_sel = int(np.load(d / "sel.npy").sum())
-        v.npy_text = str(d / "sel.npy")
+        v.ui.npy_text = str(d / "sel.npy")
         _tick(ps)
         _click_button(ps, v, "Load selection")
         _tick(ps)
         assert v.panel_text["status"] == f"loaded {d / 'sel.npy'}: {n_sel} vertices selected"
         shown, nxt = v.panel_text["selection"]
         assert shown == "showing the original (no edit)"
-        assert nxt == f"next edit: {n_sel} / {len(v.V)} vertices selected  (orange)"
+        assert nxt == f"next edit: {n_sel} / {len(v.shown.V)} vertices selected  (orange)"
         assert _blue_pixels(ps) < 20                     # the original carries no edit's selection
-        v.guidance_idx = v.guidance_kinds.index("target")
-        v.target_text = str(d / "target.obj")
-        v.epochs = 7
-        v.adv["extra"] = FAST
+        v.ui.guidance_idx = v.guidance_kinds.index("target")
+        v.ui.target_text = str(d / "target.obj")
+        v.ui.epochs = 7
+        v.ui.adv["extra"] = FAST
         _tick(ps)
         _click_button(ps, v, "Grow")
         assert v.worker is not None, v.errors
@@ -61,16 +61,16 @@ def test_selection_panel_and_status_follow_the_run(gl, sphere_case):
             statuses.append(v.panel_text.get("status", ""))
             return False
 
-        _frames_until(ps, v, lambda: watch() or (v.node_selection is not None and v.epoch >= 1), 300)
+        _frames_until(ps, v, lambda: watch() or (v.shown.node_selection is not None and v.epoch >= 1), 300)
         _tick(ps)
         # during the run: the edit's own selection (as remeshed, not the loaded file's count),
         # and an empty next selection, each labelled
-        mine = v.node_selection
-        assert len(mine) == len(v.V) and 0 < mine.sum() < len(v.V)
+        mine = v.shown.node_selection
+        assert len(mine) == len(v.shown.V) and 0 < mine.sum() < len(v.shown.V)
         shown, nxt = v.panel_text["selection"]
         assert shown.startswith('edit 1 "target') and shown.endswith(
-            f"deforms {int(mine.sum())} / {len(v.V)} vertices (its selection, as remeshed; blue)"), shown
-        assert nxt == f"next edit: 0 / {len(v.V)} vertices selected  (none = a global edit)"
+            f"deforms {int(mine.sum())} / {len(v.shown.V)} vertices (its selection, as remeshed; blue)"), shown
+        assert nxt == f"next edit: 0 / {len(v.shown.V)} vertices selected  (none = a global edit)"
         assert not v.panel_text["status"].startswith("starting"), v.panel_text["status"]
         ps.reset_camera_to_home_view()
         _tick(ps)
@@ -83,13 +83,13 @@ def test_selection_panel_and_status_follow_the_run(gl, sphere_case):
         assert any(s.startswith("edit-1 remeshed at epoch 3: ") for s in statuses), statuses
         assert v.panel_text["status"] == "edit-1 done at epoch 7/7"
         shown, _ = v.panel_text["selection"]
-        assert "deforms" in shown and v.node_selection is not None and 0 < v.node_selection.sum() < len(v.V)
+        assert "deforms" in shown and v.shown.node_selection is not None and 0 < v.shown.node_selection.sum() < len(v.shown.V)
         # the next event replaces it
         _click_button(ps, v, "Select all")
         _tick(ps)
-        assert v.panel_text["status"] == f"selection all: {len(v.V)} / {len(v.V)} vertices"
+        assert v.panel_text["status"] == f"selection all: {len(v.shown.V)} / {len(v.shown.V)} vertices"
         # an error is the latest event too
-        v.npy_text = str(d / "missing.npy")
+        v.ui.npy_text = str(d / "missing.npy")
         _tick(ps)
         _click_button(ps, v, "Load selection")
         _tick(ps)

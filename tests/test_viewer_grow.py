@@ -60,15 +60,15 @@ def test_grow_pause_resume_stop_scrub_branch(gl, sphere_case, worker):
     v.attach()
     try:
         _tick(ps, 2)
-        v.npy_text = str(d / "sel.npy")
+        v.ui.npy_text = str(d / "sel.npy")
         _click_button(ps, v, "Load selection")
-        assert v.selection.sum() == int(np.load(d / "sel.npy").sum())
-        v.guidance_idx = v.guidance_kinds.index("target")
-        v.target_text = str(d / "target.obj")
+        assert v.shown.selection.sum() == int(np.load(d / "sel.npy").sum())
+        v.ui.guidance_idx = v.guidance_kinds.index("target")
+        v.ui.target_text = str(d / "target.obj")
         # the child process runs ahead of the GUI by up to two queues of updates: a longer run
         # makes sure Stop lands before the last epoch
-        v.epochs = 30 if worker == "thread" else 200
-        v.adv["extra"] = FAST
+        v.ui.epochs = 30 if worker == "thread" else 200
+        v.ui.adv["extra"] = FAST
         _tick(ps)
         _click_button(ps, v, "Grow")
         assert v.worker is not None and v.worker_node == "edit-1", v.errors
@@ -77,7 +77,7 @@ def test_grow_pause_resume_stop_scrub_branch(gl, sphere_case, worker):
         regs0 = v.n_registrations
 
         def watch():
-            faces_seen.append(len(v.F))
+            faces_seen.append(len(v.shown.F))
             epochs_seen.append(v.epoch)
             return False
 
@@ -114,15 +114,15 @@ def test_grow_pause_resume_stop_scrub_branch(gl, sphere_case, worker):
             v.show_node(node, k)
             _tick(ps)
             if e.kind == "snapshot":
-                assert len(v.F) == load_snapshot(e.path).n_faces
+                assert len(v.shown.F) == load_snapshot(e.path).n_faces
         # branch from snapshot 1
         v.show_node(node, 1)
         _tick(ps)
         snap1 = load_snapshot(tl[1].path)
         _click_button(ps, v, "New edit from here")
-        assert v.selection.sum() == 0
+        assert v.shown.selection.sum() == 0
         v.set_selection(snap1.vertices[:, 0] > 0.4)
-        v.epochs = 3
+        v.ui.epochs = 3
         _tick(ps)
         _click_button(ps, v, "Grow")
         child = v.worker_node

@@ -131,7 +131,7 @@ def test_tick_measures_still_and_change_costs(gl, tmp_path):
         assert v.still_cost > 0 and len(v.tick_times) == 6 == v.ticks
         assert v.change_cost == 0.0
         v._scene_changed = True                     # as _apply_pending does
-        v.set_mesh(v.V * 1.01, v.F)
+        v.set_mesh(v.shown.V * 1.01, v.shown.F)
         v.tick()
         assert v.change_cost >= 0.0 and len(v._still_ticks) == 6
     finally:

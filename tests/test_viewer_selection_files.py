@@ -32,30 +32,30 @@ def _files(tmp_path, n):
 @pytest.mark.gui
 def test_viewer_and_cli_read_the_same_files_alike(gl, viewer, tmp_path):
     ps, v = gl, viewer
-    n = len(v.V)
+    n = len(v.shown.V)
     want, paths = _files(tmp_path, n)
     for kind, p in paths.items():
         v.set_selection(np.zeros(n, bool))
-        v.npy_text = str(p)
+        v.ui.npy_text = str(p)
         _tick(ps)
         _click_button(ps, v, "Load selection")
         assert not v.errors, (kind, v.errors)
-        assert np.array_equal(v.selection, want), kind
+        assert np.array_equal(v.shown.selection, want), kind
         assert np.array_equal(load_selection(p, n), want), kind        # what `radmesh run --select` reads
         assert f"{int(want.sum())}" in v.status and p.name in v.status, v.status
     # Save selection writes what both read back (a text file for a non-.npy name)
     for name in ("saved.npy", "saved.txt"):
-        v.npy_text = str(tmp_path / name)
+        v.ui.npy_text = str(tmp_path / name)
         _tick(ps)
         _click_button(ps, v, "Save selection")
         assert np.array_equal(load_selection(tmp_path / name, n), want), name
     # a bool mask made for another mesh: both refuse it with the vertex counts; the viewer keeps its selection
     bad = tmp_path / "other.npy"
     np.save(bad, np.ones(n + 5, bool))
-    v.npy_text = str(bad)
+    v.ui.npy_text = str(bad)
     _tick(ps)
     _click_button(ps, v, "Load selection")
-    assert v.errors and str(n + 5) in v.errors[-1] and np.array_equal(v.selection, want)
+    assert v.errors and str(n + 5) in v.errors[-1] and np.array_equal(v.shown.selection, want)
 
 
 @pytest.mark.gui

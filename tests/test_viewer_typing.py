@@ -48,7 +48,7 @@ def test_focused_text_field_keeps_the_full_frame_rate(gl, tmp_path):
             io.AddInputCharactersUTF8(ch)
             io.AddKeyEvent(key, False)
         _tick(ps)
-        assert v.prompt == "spiky horn"
+        assert v.ui.prompt == "spiky horn"
         io.AddKeyEvent(psim.ImGuiKey_Enter, True)
         _tick(ps)
         io.AddKeyEvent(psim.ImGuiKey_Enter, False)
@@ -56,7 +56,7 @@ def test_focused_text_field_keeps_the_full_frame_rate(gl, tmp_path):
         time.sleep(0.3)                        # the field lost the focus: back to the budget
         _tick(ps)
         assert not io.WantTextInput and not v.interacting and period_while_stepping() == pytest.approx(1 / 3)
-        assert v.prompt == "spiky horn"
+        assert v.ui.prompt == "spiky horn"
     finally:
         v.close()
         ps.clear_user_callback()
