@@ -163,7 +163,7 @@ def test_unknown_fields_are_named(override, fragment):
     ("epochs=true", "epochs must be an integer, got True"),
     ("seed=-1", "seed must lie in [0, 9223372036854775807], got -1"),
     ("device=gpu", "device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got 'gpu'"),
-    ("preset=medium", "preset must be one of 'local', 'global', 'custom'; got 'medium'"),
+    ("preset=medium", "preset must be one of 'local', 'global', 'fit', 'custom'; got 'medium'"),
     ("deform.rotation=textbok", "deform.rotation must be one of 'official', 'textbook'; got 'textbok' (did you mean 'textbook'?)"),
     ("deform.lam=0", "deform.lam must be > 0.0"),
     ("deform.scale_clamp.mode=hard", "deform.scale_clamp.mode must be one of 'softcap', 'leaky', 'none'"),
@@ -362,7 +362,7 @@ def test_preset_argument_for_files_without_a_preset_key(tmp_path):
 
 def test_field_names_and_changed_fields():
     names = RunConfig.field_names()
-    assert len(names) == len(set(names)) == 5 + 6 + 3 + 5 + 10 + 13 + 9 + 17
+    assert len(names) == len(set(names)) == 5 + 6 + 3 + 5 + 10 + 14 + 9 + 17
     assert "deform.scale_clamp.k" in names and "guidance.silhouette_weight" in names
     for n in names:  # every listed name is overridable with its own current value
         c = RunConfig.preset("local")

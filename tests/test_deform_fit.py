@@ -38,8 +38,7 @@ def test_fit_preset_runs_and_reduces_the_loss(tmp_path):
     target = tmp_path / "t.obj"
     trimesh.Trimesh(V * 1.3, F, process=False).export(target)
     cfg = RunConfig.preset("fit").with_overrides(
-        ["epochs=6", "remesh.every=3", f"guidance.target={target}", "device=cpu",
-         "remesh.min_edge_px=20"])
+        ["epochs=6", "remesh.every=3", f"guidance.target={target}", "device=cpu"])
     g = make_guidance("target", **cfg.guidance_options())
     run = Run((V, F), None, cfg, g)
     for _ in range(cfg.epochs):
@@ -55,10 +54,22 @@ def test_fit_preset_runs_and_reduces_the_loss(tmp_path):
 
     before, after = loss(V, F), loss(run.vertices, run.faces)
     assert after < 0.75 * before, (before, after)
-    # the last remesh's target is the pixel floor (20 px here: the schedule alone would go finer)
-    floor = cfg.remesh.min_edge_px * cfg.render.pixel_size()
-    assert cfg.remesh.multiplier(2) * run.avglen < floor
+
+
+def test_min_edge_px_floors_the_target_length(tmp_path):
+    V, F = icosphere(2)
+    trimesh.Trimesh(V, F, process=False).export(tmp_path / "t.obj")
+    cfg = RunConfig.preset("fit").with_overrides(
+        [f"guidance.target={tmp_path / 't.obj'}", "device=cpu", "remesh.min_edge_px=40"])
+    run = Run((V, F), None, cfg, make_guidance("target", **cfg.guidance_options()))
+    floor = 40 * cfg.render.pixel_size()
+    assert cfg.remesh.multiplier(0) * run.avglen < floor          # the schedule alone is finer
     assert run.last_target_length == pytest.approx(floor, rel=1e-12)
+    mean_edge = np.linalg.norm(run.vertices[run.faces[:, 0]] - run.vertices[run.faces[:, 1]], axis=1).mean()
+    assert mean_edge > 0.8 * floor
+    cfg = cfg.with_overrides(["remesh.min_edge_px=null"])
+    run = Run((V, F), None, cfg, make_guidance("target", **cfg.guidance_options()))
+    assert run.last_target_length == pytest.approx(cfg.remesh.multiplier(0) * run.avglen, rel=1e-12)
 
 
 def test_min_edge_px_validates():
