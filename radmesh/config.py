@@ -460,7 +460,9 @@ class RemeshConfig(_Section):
         "adaptive remeshing" ablation: per-vertex targets from the largest absolute principal
         curvature κ, L_i = √(6ε/κ_i − 3ε²) as in Dunyach et al. 2013, with ε chosen so that a
         vertex of the selection's area-weighted mean curvature gets the uniform target L, which
-        keeps the face count near the uniform remesh's; see ``radmesh.remesh.sizing``).
+        keeps the face count near the uniform remesh's; see ``radmesh.remesh.sizing``). The
+        targets are computed once per remesh, on the mesh about to be remeshed, and carried by the
+        remesher (the official C++ remesher recomputes them inside each iteration).
     sizing_min_ratio / sizing_max_ratio : with ``sizing = "curvature"``, the per-vertex targets are
         clipped to [min_ratio·L, max_ratio·L] (defaults 0.5 and 2; 0 < min <= 1 <= max).
     min_edge_px : optional floor of every target length, in pixels of the training renders
