@@ -7,6 +7,8 @@ no ambient) → composited on the background → :func:`antialias` → rows flip
 On the CPU backend the whole gray render is one autograd node (:class:`_RenderCPU`, numba forward
 and backward); per-vertex colours, ``antialiased=False`` and CUDA/nvdiffrast go through the
 modular path (public primitives + :func:`shade_torch`), which tests check against each other.
+On nvdiffrast the shading is :func:`shade_dense` (every pixel, no data-dependent shapes) and the
+triangles are the topology hash's device copy, so a render makes no host round trip.
 Cameras are square (aspect 1): a non-square ``resolution`` stretches the view.
 """
 
@@ -20,12 +22,12 @@ import torch
 from radmesh.errors import RenderError
 from radmesh.render import _kernels as K
 from radmesh.render import _shade_kernels as SK
-from radmesh.render._validate import check_resolution, check_tri
+from radmesh.render._validate import check_resolution, check_tri, hash_device_tri
 from radmesh.render._workspace import Lease, scratch, scratch_zeros
 from radmesh.render.antialias import AntialiasCPU, antialias
 from radmesh.render.backend import resolve_backend
 from radmesh.render.cameras import Cameras
-from radmesh.render.interpolate import interpolate_pixels
+from radmesh.render.interpolate import interpolate, interpolate_pixels
 from radmesh.render.lights import Lights, default_lights
 from radmesh.render.rasterize import RasterizeCPU, rasterize, visibility_cpu
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
@@ -155,8 +157,10 @@ def _as_vertices(vertices) -> torch.Tensor:
         v = torch.as_tensor(np.asarray(vertices, dtype=np.float32))
     if v.ndim != 2 or v.shape[1] != 3:
         raise RenderError(f"vertices must have shape (V,3), got {tuple(v.shape)}")
-    vn = v.detach().cpu().numpy()
-    if not np.isfinite(vn).all():
+    # one reduction on the vertices' own device, one flag to the host (a meta tensor has no values);
+    # the bad rows are looked up only once the check has failed
+    if v.device.type != "meta" and not bool(torch.isfinite(v.detach()).all()):
+        vn = v.detach().cpu().numpy()
         bad = np.flatnonzero(~np.isfinite(vn).all(axis=1))[:5].tolist()
         raise RenderError(f"vertices contain NaN or infinite coordinates (first bad vertex "
                           f"indices: {bad}); the geometry diverged or the input is corrupt")
@@ -181,9 +185,55 @@ def shade_torch(rast, F, vn, V, fn, campos, lpos, lpow, bg, col=None) -> torch.T
     view = torch.div(idx, H * W, rounding_mode="floor")
     attrs = [vn, V] + ([col] if col is not None else [])
     ip = interpolate_pixels(torch.cat(attrs, dim=1), flat[idx, :2], face, view, F)
+    rgba = _shade_pixels(ip, fn[face], campos[view], lpos[view], lpow[view], col is not None)
+    canvas = torch.cat([bg, bg.new_zeros(1)]).expand(B * H * W, 4)
+    return canvas.index_put((idx,), rgba).reshape(B, H, W, 4)
+
+
+def shade_dense(rast, tri_t, vn, V, fn, campos, lpos, lpow, bg, col=None, *, backend="auto",
+                topology_hash: TopologyHash | None = None) -> torch.Tensor:
+    """:func:`shade_torch` evaluated on every pixel and composited with ``torch.where``.
+
+    The same maths, with no data-dependent shapes: nothing waits for the device to count the
+    covered pixels, so on a GPU the shading makes no host round trip. The attributes are
+    interpolated by :func:`interpolate` (nvdiffrast's on that backend). Background pixels are
+    shaded as if they showed triangle 0 and then replaced, so they get a zero gradient.
+
+    Parameters
+    ----------
+    rast : (B,H,W,4) float32 output of :func:`rasterize`.
+    tri_t : (F,3) int32 triangles on the device, F >= 1.
+    vn, V, fn : (V,3) vertex normals, (V,3) positions, (F,3) face normals.
+    campos, lpos : (B,3) camera and light positions; ``lpow`` (B,) light powers.
+    bg : (3,) background colour; ``col`` optional (V,3) per-vertex albedo.
+
+    Returns
+    -------
+    (B,H,W,4) float32 bottom-up RGBA.
+
+    Example
+    -------
+    >>> img = shade_dense(rast, tri_t, vn, V, fn, cams.campos, lights.position,
+    ...                   lights.power, bg)  # doctest: +SKIP
+    """
+    B, H, W, _ = rast.shape
+    attrs = torch.cat([vn, V] + ([col] if col is not None else []), dim=1)
+    ip, _ = interpolate(attrs, rast, tri_t, backend=backend, topology_hash=topology_hash)
+    ids = rast[..., 3].detach().reshape(-1)
+    face = (ids.long() - 1).clamp_min(0)
+    view = torch.arange(B, device=rast.device).repeat_interleave(H * W)
+    rgba = _shade_pixels(ip.reshape(B * H * W, -1), fn[face], campos[view], lpos[view], lpow[view],
+                         col is not None)
+    canvas = torch.cat([bg, bg.new_zeros(1)])
+    return torch.where((ids > 0)[:, None], rgba, canvas).reshape(B, H, W, 4)
+
+
+def _shade_pixels(ip, ng, campos, lpos, lpow, with_col: bool) -> torch.Tensor:
+    """Two-sided Lambert of N pixels: ``ip`` (N,6|9) interpolated smooth normal, position and
+    (with ``with_col``) albedo; ``ng`` (N,3) face normals; ``campos``/``lpos`` (N,3); ``lpow``
+    (N,). Returns (N,4) RGBA with alpha 1."""
     ns, p = ip[:, 0:3], ip[:, 3:6]
-    ng = fn[face]
-    vdir = _unit(campos[view] - p)
+    vdir = _unit(campos - p)
     # two-sided: flip both normals toward the viewer (by the geometric normal)
     flip = torch.where((ng * vdir).sum(1, keepdim=True).detach() < 0, -1.0, 1.0)
     ng = ng * flip
@@ -191,13 +241,11 @@ def shade_torch(rast, F, vn, V, fn, campos, lpos, lpow, bg, col=None) -> torch.T
     # bend toward the geometric normal where the smooth normal turns away from the viewer
     t = ((vdir * ns).sum(1, keepdim=True) / GRAZING).clamp(0.0, 1.0)
     nrm = _unit(ng + t * (ns - ng))
-    ldir = _unit(lpos[view] - p)
+    ldir = _unit(lpos - p)
     lam = (nrm * ldir).sum(1, keepdim=True).clamp_min(0.0)
-    radiance = lam * (lpow[view] / math.pi)[:, None]
-    shaded = ip[:, 6:9] * radiance if col is not None else (ALBEDO * radiance).expand(-1, 3)
-    rgba = torch.cat([shaded, torch.ones_like(lam)], dim=1)
-    canvas = torch.cat([bg, bg.new_zeros(1)]).expand(B * H * W, 4)
-    return canvas.index_put((idx,), rgba).reshape(B, H, W, 4)
+    radiance = lam * (lpow / math.pi)[:, None]
+    shaded = ip[:, 6:9] * radiance if with_col else (ALBEDO * radiance).expand(-1, 3)
+    return torch.cat([shaded, torch.ones_like(lam)], dim=1)
 
 
 class _ShadeCPU(torch.autograd.Function):
@@ -245,23 +293,23 @@ def render_mesh(vertices, faces, cameras: Cameras, lights: Lights | None = None,
     H, W = check_resolution(resolution)
     dev = cameras.device
     V = _as_vertices(vertices).to(dev)
-    tri_np = check_tri(faces, V.shape[0])
     n = len(cameras)
     lights = default_lights(cameras) if lights is None else lights
     if len(lights) != n:
         raise RenderError(f"{len(lights)} lights for {n} cameras; pass one light per camera")
-    bg = torch.as_tensor(background, dtype=torch.float32, device=dev).flatten()
+    # the background is checked on the host and uploaded once (no device read-back)
+    bg = torch.as_tensor(background, dtype=torch.float32).detach().cpu().flatten()
     if bg.numel() not in (1, 3) or not bool(torch.isfinite(bg).all()):
         raise RenderError(f"background must be a float or an RGB triple, got {background!r}")
-    bg = bg.expand(3)
+    bg_outside = bool(bg.min() < 0 or bg.max() > 1)
+    bg = bg.to(dev).expand(3)
+    if resolve_backend(backend, dev) == "nvdiffrast":
+        return _render_device(V, faces, cameras, lights, H, W, bg, colors, backend, topology_hash,
+                              antialiased)
+    tri_np = check_tri(faces, V.shape[0])
     if tri_np.shape[0] == 0:
-        img = bg.view(1, 3, 1, 1).expand(n, 3, H, W).clone()
-        alpha = torch.zeros(n, 1, H, W, device=dev)
-        if V.requires_grad:  # keep the graph: the gradient is zero, not missing
-            z = V.sum() * 0.0
-            img, alpha = img + z, alpha + z
-        return img, alpha
-    fused = resolve_backend(backend, dev) == "cpu" and (colors is None or not torch.is_grad_enabled())
+        return _background_only(V, bg, n, H, W)
+    fused = colors is None or not torch.is_grad_enabled()
     campos = cameras.campos.to(dev)
     lpos = lights.position.to(dev)
     lpow = lights.power.to(dev).to(torch.float32)
@@ -271,7 +319,7 @@ def render_mesh(vertices, faces, cameras: Cameras, lights: Lights | None = None,
         topology_hash.check(tri_np)
         rgb, alpha = _RenderCPU.apply(V.cpu(), tri_np, topology_hash.opposite, cameras.mvp.cpu(),
                                       campos.cpu(), lpos.cpu(), lpow.cpu(), bg.cpu(), H, W)
-        if float(lpow.max()) * 0.5 / math.pi > 1.0 or bg.min() < 0 or bg.max() > 1:
+        if float(lpow.max()) * 0.5 / math.pi > 1.0 or bg_outside:
             rgb = rgb.clamp(0.0, 1.0)
         return rgb.to(dev), alpha.to(dev)
     F = torch.as_tensor(tri_np, device=dev).long()
@@ -309,9 +357,51 @@ def render_mesh(vertices, faces, cameras: Cameras, lights: Lights | None = None,
     else:
         img = img.flip(1).permute(0, 3, 1, 2)
     rgb = img[:, :3]
-    if col is not None or float(lpow.max()) * 0.5 / math.pi > 1.0 or bg.min() < 0 or bg.max() > 1:
+    if col is not None or float(lpow.max()) * 0.5 / math.pi > 1.0 or bg_outside:
         rgb = rgb.clamp(0.0, 1.0)  # otherwise shading and blending already stay in [0, 1]
     return rgb, img[:, 3:4]
+
+
+def _background_only(V: torch.Tensor, bg: torch.Tensor, n: int, H: int, W: int):
+    """The render of no triangles: the background, alpha 0, still in the graph of ``V``."""
+    img = bg.view(1, 3, 1, 1).expand(n, 3, H, W).clone()
+    alpha = torch.zeros(n, 1, H, W, device=V.device)
+    if V.requires_grad:  # keep the graph: the gradient is zero, not missing
+        z = V.sum() * 0.0
+        img, alpha = img + z, alpha + z
+    return img, alpha
+
+
+def _render_device(V, faces, cameras, lights, H, W, bg, colors, backend, topology_hash, antialiased):
+    """:func:`render_mesh` on the nvdiffrast backend, with no host round trip once the topology
+    hash is known: the triangles are the hash's cached int32 device copy (matched without a
+    read-back when ``faces`` is that copy or a tensor verified before), the shading is
+    :func:`shade_dense`, and the colours are always clamped to [0, 1] (an identity, gradient
+    included, on values already inside, so no device value decides it)."""
+    dev = V.device
+    if topology_hash is None or not topology_hash.matches(faces):
+        if topology_hash is not None and antialiased:
+            topology_hash.check(faces)  # a hash of other triangles: the stale-hash error
+        topology_hash = build_topology_hash(check_tri(faces, V.shape[0]))
+    tri_t = hash_device_tri(topology_hash, V.shape[0], dev)
+    if tri_t.shape[0] == 0:
+        return _background_only(V, bg, len(cameras), H, W)
+    vn, fn = vertex_normals(V, tri_t.long())
+    Vh = torch.cat([V, torch.ones_like(V[:, :1])], dim=1)
+    pos = torch.einsum("bij,vj->bvi", cameras.mvp.to(dev), Vh).contiguous()
+    rast, _ = rasterize(pos, tri_t, (H, W), backend=backend, topology_hash=topology_hash)
+    col = None
+    if colors is not None:
+        col = torch.as_tensor(colors, dtype=torch.float32, device=dev)
+        if col.shape != (V.shape[0], 3):
+            raise RenderError(f"colors must be per-vertex RGB (V,3), got {tuple(col.shape)}")
+    img = shade_dense(rast, tri_t, vn, V, fn, cameras.campos.to(dev), lights.position.to(dev),
+                      lights.power.to(dev).to(torch.float32), bg, col, backend=backend,
+                      topology_hash=topology_hash)
+    if antialiased:
+        img = antialias(img, rast, pos, tri_t, topology_hash=topology_hash, backend=backend)
+    img = img.flip(1).permute(0, 3, 1, 2)
+    return img[:, :3].clamp(0.0, 1.0), img[:, 3:4]
 
 
 def render_views(vertices, faces, cameras: Cameras, lights: Lights | None = None, *,
