@@ -278,7 +278,7 @@ def test_progress_line():
     assert progress_text({"done": 8}, 0.0, 0).endswith("ETA 0s")
 
 
-def test_jobs_file_errors_name_the_job(inputs, tmp_path):
+def test_jobs_file_errors_name_the_job(inputs, tmp_path, capsys):
     def bad(text: str, *needles: str) -> None:
         p = tmp_path / "j.toml"
         p.write_text(text)
@@ -305,6 +305,12 @@ def test_jobs_file_errors_name_the_job(inputs, tmp_path):
         "[grid] job 2", "same run as [grid] job 1")
     bad("[grid]\nmeshes = []\n", "'meshes' must be a non-empty list")
     bad("[jobs]\n", "unknown top-level key 'jobs'")
+    # the command line prints one line and starts nothing
+    (tmp_path / "j.toml").write_text(f"[[job]]\nmesh = {sphere}\ncolour = 3\n")
+    capsys.readouterr()
+    assert main(["batch", str(tmp_path / "j.toml"), "--check"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "job 1: unknown key 'colour'" in err
 
 
 def test_job_ids_are_stable_and_follow_content(inputs, tmp_path):
@@ -355,6 +361,7 @@ def test_guidance_cache_loads_once_per_setting_and_starts_like_new(inputs):
     assert cache.get(cfg("target.obj", 7)) is not g and cache.loads == 3
 
 
+@pytest.mark.slow
 def test_text_guidance_keeps_its_models_for_a_prompt_with_cached_embeddings(tmp_path, monkeypatch):
     require("diffusers", "the [text] extra is not installed")
     import torch
