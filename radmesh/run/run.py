@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import torch
@@ -31,6 +31,12 @@ from radmesh.run.state import RunState, read_state, state_arrays, write_state
 from radmesh.run.types import EpochInfo, Snapshot
 from radmesh.schedule import Schedule
 from radmesh.selection import selection_mask
+
+if TYPE_CHECKING:
+    from radmesh.config import RunConfig
+    from radmesh.guidance.base import Guidance
+    from radmesh.mesh import Mesh
+    from radmesh.mesh.normalize import Normalization
 
 
 def _mesh_arrays(mesh: Any) -> tuple[np.ndarray, np.ndarray, str | None]:
@@ -122,7 +128,9 @@ def _project_to_original(P: np.ndarray, sel: np.ndarray, V0: np.ndarray, F0: np.
     return P
 
 
-def initial_state(mesh: Any, selection: Any, config: Any, *, normalization: Any = None) -> RunState:
+def initial_state(mesh: Mesh | tuple[np.ndarray, np.ndarray], selection: np.ndarray | None,
+                  config: RunConfig, *, normalization: Normalization | None = None,
+                  user_vertices: np.ndarray | None = None) -> RunState:
     """The state of a run before its first epoch: the input normalized, inflated (local preset) and
     remeshed once (``remesh.enabled``), with Adam at zero and the RNG unseeded (``config.seed``).
 
@@ -138,7 +146,11 @@ def initial_state(mesh: Any, selection: Any, config: Any, *, normalization: Any 
         Vn = np.asarray(Vn, dtype=np.float64)
         user_vertices = V.copy()  # exports write these numbers where the run keeps a vertex
     else:
-        Vn, user_vertices = V, None
+        Vn = V
+        if user_vertices is not None:
+            user_vertices = np.array(user_vertices, dtype=np.float64)
+            if user_vertices.shape != V.shape:
+                raise MeshError(f"user_vertices must have the input's shape {V.shape}, got {user_vertices.shape}")
     local = not bool(sel.all())
     avglen = float(mean_edge_length(Vn, F))
     t0 = time.perf_counter()
@@ -210,6 +222,9 @@ class Run:
     out_dir : where to write snapshots, log and outputs (None: nothing is written).
     normalization : None to normalize the input here; a ``Normalization`` when the input is already
         in that normalized frame (branches from a snapshot), so exports still map to user units.
+    user_vertices : (V,3) float64 or None; with ``normalization``, the input's vertices in the user's
+        units as the user has them (a branch's base as exported), so exports write these numbers
+        for the vertices the run keeps. Without ``normalization`` the loaded mesh is the user's.
     lock : the held ``RunLock`` of ``out_dir`` (the caller keeps and releases it), or None: the run
         takes the lock itself (``RunLocked`` if another writer has it) and releases it in
         :meth:`finish` / :meth:`close`.
@@ -225,14 +240,16 @@ class Run:
     >>> run.finish()                                                                   # doctest: +SKIP
     """
 
-    def __init__(self, mesh: Any, selection: Any, config: Any, guidance: Any, *,
-                 out_dir: str | Path | None = None, normalization: Any = None,
-                 lock: RunLock | None = None) -> None:
+    def __init__(self, mesh: Mesh | tuple[np.ndarray, np.ndarray], selection: np.ndarray | None,
+                 config: RunConfig, guidance: Guidance, *,
+                 out_dir: str | Path | None = None, normalization: Normalization | None = None,
+                 user_vertices: np.ndarray | None = None, lock: RunLock | None = None) -> None:
         config.validate()
         resolve_device(config.device)  # a bad device fails before the preprocessing
         own = _hold(out_dir, lock)
         try:
-            state = initial_state(mesh, selection, config, normalization=normalization)
+            state = initial_state(mesh, selection, config, normalization=normalization,
+                                  user_vertices=user_vertices)
             self._enter(state, guidance, out_dir, own or lock)
             self._take_snapshot(index=0, epoch=0)
             self._write_config()
@@ -243,7 +260,7 @@ class Run:
         self._own_lock = own
 
     @classmethod
-    def from_state(cls, state: RunState, guidance: Any, *, out_dir: str | Path | None = None,
+    def from_state(cls, state: RunState, guidance: Guidance, *, out_dir: str | Path | None = None,
                    lock: RunLock | None = None) -> "Run":
         """A run that continues from ``state`` (between two epochs), writing to ``out_dir``.
 
@@ -261,7 +278,7 @@ class Run:
         return self
 
     # ------------------------------------------------------------------ set-up helpers
-    def _enter(self, state: RunState, guidance: Any, out_dir: str | Path | None, lock: RunLock | None,
+    def _enter(self, state: RunState, guidance: Guidance, out_dir: str | Path | None, lock: RunLock | None,
                *, attach: bool = True) -> None:
         """Make this object the run of ``state``: the one place where a run's fields are set."""
         config = state.config
@@ -303,7 +320,7 @@ class Run:
             self.generator.manual_seed(int(config.seed))
         else:
             self.generator.set_state(state.rng)
-        if state.guidance_rng is not None and hasattr(guidance, "set_rng_state"):
+        if state.guidance_rng is not None:
             guidance.set_rng_state(state.guidance_rng)
         self._build_base(state.vertices, state.faces, state.selection)
         if state.q is not None:
@@ -326,7 +343,6 @@ class Run:
     def state(self) -> RunState:
         """This run between two epochs (call it between :meth:`step` calls). The arrays are shared
         with the run, which replaces rather than changes them; tensors and RNG states are copies."""
-        grng = getattr(self.guidance, "rng_state", None)
         return RunState(
             config=self.config, normalization=self.normalization, source_path=self.source_path,
             original_vertices=self.original_vertices, original_faces=self.original_faces,
@@ -337,16 +353,14 @@ class Run:
             epoch=self.epoch, remesh_count=self.remesh_count, history=list(self.history),
             exp_avg=self.adam.exp_avg.detach().clone(), exp_avg_sq=self.adam.exp_avg_sq.detach().clone(),
             adam_step=self.adam.step_count, rng=self.generator.get_state(),
-            guidance_rng=grng() if grng is not None else None,
+            guidance_rng=self.guidance.rng_state(),
             q=self.q.detach().clone(), current=self.vertices,
             nan_grad_total=self.nan_grad_total, seconds=self.seconds,
             preprocess_seconds=self.preprocess_seconds, last_target_length=self.last_target_length,
             snapshots=list(self.snapshots), user_vertices=self.user_vertices)
 
     def _attach_guidance(self) -> None:
-        attach = getattr(self.guidance, "attach", None)
-        if attach is not None:
-            attach(self.normalization)
+        self.guidance.attach(self.normalization)
 
     def _scale_clamp(self) -> Any:
         from radmesh.deform import ScaleClamp
@@ -483,7 +497,7 @@ class Run:
         tm["loss"] = tm["backward"] = tm["step"] = 0.0
         # A deterministic guidance (the offline target) gives the same gradient on every pass over
         # the same renders, so later passes reuse the first one instead of another backward.
-        reuse = bool(getattr(self.guidance, "deterministic", False))
+        reuse = bool(self.guidance.deterministic)
         g_first: torch.Tensor | None = None
         for k in range(oc.accum_steps):
             if reuse and g_first is not None:
@@ -506,7 +520,7 @@ class Run:
                 self.adam.zero_grad()
             tm["step"] += time.perf_counter() - t
             total += float(loss.detach()) / oc.accum_steps
-            for name, val in dict(getattr(self.guidance, "last_terms", {}) or {}).items():
+            for name, val in self.guidance.last_terms.items():
                 terms[name] = terms.get(name, 0.0) + float(val) / oc.accum_steps
         self.nan_grad_total += nan_grads
         self._last_images = images.detach()
@@ -677,7 +691,7 @@ class Run:
         self._log_names = names
 
     @classmethod
-    def resume(cls, dir: str | Path, guidance: Any = None, *, lock: RunLock | None = None) -> "Run":
+    def resume(cls, dir: str | Path, guidance: Guidance | None = None, *, lock: RunLock | None = None) -> "Run":
         """Continue a run from its newest intact state: the checkpoint or the last snapshot,
         whichever is later.
 
@@ -733,8 +747,8 @@ class Run:
         Vn = np.asarray(self.vertices if vertices is None else vertices, dtype=np.float64)
         V = np.asarray(self.normalization.inverse(Vn))
         if self.user_vertices is not None:
-            V = _restore_kept(V, Vn, self.selection, self.original_vertices, self.original_selection,
-                              self.user_vertices)
+            V = restore_kept(V, Vn, self.selection, self.original_vertices, self.original_selection,
+                             self.user_vertices)
         save_mesh(path, V, self.faces, vertex_attributes={"selection": self.selection.astype(np.float64)})
 
     def finish(self) -> dict:
@@ -786,11 +800,46 @@ class Run:
         atomic_write_bytes(out / "evolution.gif", _gif_bytes(frames))
 
 
-def _restore_kept(V: np.ndarray, Vn: np.ndarray, sel: np.ndarray, V0n: np.ndarray, sel0: np.ndarray,
-                  V0: np.ndarray) -> np.ndarray:
-    """``V (V,3)`` user-unit export of ``Vn`` (normalized, selection ``sel``) with the unselected rows
-    that are bit-identical to the input's unselected rows ``V0n[~sel0]`` (taken in order; the
-    remesher keeps them and their order) replaced by the user's own ``V0[~sel0]``."""
+def restore_kept(V: np.ndarray, Vn: np.ndarray, sel: np.ndarray, V0n: np.ndarray, sel0: np.ndarray,
+                 V0: np.ndarray) -> np.ndarray:
+    """Give the vertices a run kept the user's own coordinates back.
+
+    The remesher keeps the unselected vertices, in their order and bit for bit in the normalized
+    frame; a unit conversion of them (``Normalization.inverse``) can be 1 ulp off the user's file.
+    Each unselected row of ``Vn`` that equals the matching unselected row of ``V0n`` is replaced,
+    in ``V``, by that row of ``V0``.
+
+    Parameters
+    ----------
+    V : (n,3) float64
+        ``Vn`` converted to the user's units.
+    Vn : (n,3) float64
+        The mesh in the run's normalized frame.
+    sel : (n,) bool
+        Its selection.
+    V0n : (n0,3) float64
+        The run's input in the normalized frame.
+    sel0 : (n0,) bool
+        The input's selection.
+    V0 : (n0,3) float64
+        The input in the user's units, exactly as loaded.
+
+    Returns
+    -------
+    (n,3) float64
+        A copy of ``V`` with the kept rows from ``V0`` (``V`` itself when the unselected counts
+        differ, so no row pairs up).
+
+    Example
+    -------
+    >>> from radmesh.mesh import normalize
+    >>> V0 = np.array([[1234.1, 0.3, 0.0], [1234.7, 0.1, 0.0]])
+    >>> V0n, nz = normalize(V0)
+    >>> sel = np.array([False, True])
+    >>> Vn = V0n.copy(); Vn[1] += 0.5
+    >>> bool(np.array_equal(restore_kept(nz.inverse(Vn), Vn, sel, V0n, sel, V0)[0], V0[0]))
+    True
+    """
     keep, keep0 = np.flatnonzero(~sel), np.flatnonzero(~sel0)
     if len(keep) != len(keep0):
         return V

@@ -5,7 +5,8 @@ Folder layout (everything written atomically)::
     DIR/session.json            the tree (EditNode records), the current node, the input path
     DIR/original.npz            the input mesh in the user's units (vertices, faces[, corner_uvs])
     DIR/edits/<id>/base.npz     the edit's base geometry, in the run's normalized frame
-                                (vertices, faces, base_origin = original face per base face or -1)
+                                (vertices, faces, base_origin = original face per base face or -1;
+                                a branch adds user_vertices, the base in the user's units as exported)
     DIR/edits/<id>/selection.npz  (selection (V,) bool on the base)
     DIR/edits/<id>/run/         the Run's folder (config.json, log.csv, snapshots/, checkpoint.npz, final.*)
     DIR/edits/<id>/result.npz   the latest deformed state past the last snapshot (written at Stop and Done),
@@ -42,6 +43,7 @@ import numpy as np
 from radmesh.atomic import atomic_write_text
 from radmesh.errors import MeshError, RunError
 from radmesh.run.lock import RunLock
+from radmesh.run.run import restore_kept
 from radmesh.run.schema import (SNAPSHOT_DIR, damage, parse_snapshot_name, read_npz, set_aside, snapshot_files,
                                 write_npz)
 from radmesh.run.types import Snapshot, load_snapshot, mesh_state_arrays
@@ -278,10 +280,45 @@ class Session:
         layers, oxyz = dict(s.layers), s.original_xyz
         uv = self._uv_origin(node_id, np.asarray(F), fo, sel)
         V = norm.inverse(Vn) if norm is not None else np.asarray(Vn, dtype=np.float64)
+        if norm is not None:
+            V0n, sel0, V0 = self._user_frame(node_id, norm)
+            V = restore_kept(V, np.asarray(Vn, dtype=np.float64), np.asarray(sel, bool), V0n, sel0, V0)
         if oxyz is not None:
             oxyz = np.asarray(norm.inverse(oxyz) if norm is not None else oxyz, dtype=np.float64)
         return NodeGeometry(np.asarray(V), np.asarray(Vn, dtype=np.float64), np.asarray(F, dtype=np.int64),
                             np.asarray(sel, bool), uv, norm, epoch, layers, oxyz)
+
+    def _user_frame(self, node_id: str, norm: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The input of an edit's run as :func:`radmesh.run.run.restore_kept` pairs it up.
+
+        Parameters
+        ----------
+        node_id : str
+            An edit (not the original).
+        norm : Normalization
+            The edit's run frame.
+
+        Returns
+        -------
+        V0n : (V0,3) float64
+            The base in the run's normalized frame, exactly as the run holds it.
+        sel0 : (V0,) bool
+            The base's selection.
+        V0 : (V0,3) float64
+            The base in the user's units: the input file's numbers for an edit of the original,
+            the parent's exported entry for a branch.
+        """
+        node = self._node(node_id)
+        d = self.node_dir(node_id)
+        z = read_npz(d / "base.npz")
+        V = np.asarray(z["vertices"], dtype=np.float64)
+        sel0 = np.asarray(read_npz(d / "selection.npz")["selection"], bool)
+        if node.parent == "original":
+            return np.asarray(norm.apply(V)), sel0, V  # the run normalized the user's numbers itself
+        if "user_vertices" in z:
+            return V, sel0, np.asarray(z["user_vertices"], dtype=np.float64)
+        # a folder written before branches recorded it: the parent's entry as it exports now
+        return V, sel0, self.geometry(node.parent, node.parent_snapshot).vertices
 
     def _uv_origin(self, node_id: str, F: np.ndarray, face_origin: np.ndarray, selection: np.ndarray) -> np.ndarray:
         """Input face whose UVs each face keeps (-1: made by remeshing or touching the selection)."""
@@ -340,7 +377,10 @@ class Session:
                             normalization=None if g.normalization is None else g.normalization.to_dict())
             d = self.node_dir(nid)
             d.mkdir(parents=True, exist_ok=True)
-            write_npz(d / "base.npz", {"vertices": g.normalized, "faces": g.faces, "base_origin": g.uv_origin})
+            base = {"vertices": g.normalized, "faces": g.faces, "base_origin": g.uv_origin}
+            if g.normalization is not None:
+                base["user_vertices"] = g.vertices  # what the branch's exports keep, bit for bit
+            write_npz(d / "base.npz", base)
             sel = np.ones(len(g.vertices), bool) if selection is None else selection
             write_npz(d / "selection.npz", {"selection": sel})
             self.nodes[nid] = node
@@ -405,8 +445,9 @@ class Session:
         if norm is None and node.parent == "original" and self.source_path is not None:
             mesh = _SourceMesh(V, F, self.source_path)
 
+        user = self._user_frame(node_id, norm)[2] if norm is not None else None
         make_run = _NewRun(mesh, None if sel.all() else sel, config, guidance_factory or _default_guidance,
-                           run_dir, norm)
+                           run_dir, norm, user)
         return self._launch(node, make_run, torch_threads, queue_size, config.epochs, worker,
                             costly_layers_every=costly_layers_every, publish_layers=publish_layers)
 
@@ -624,13 +665,14 @@ class _NewRun:
     guidance_factory: Callable[[Any], Any]
     run_dir: Path
     normalization: Any
+    user_vertices: np.ndarray | None = None
 
     def __call__(self) -> Any:
         from radmesh.run import Run
 
         guidance = self.guidance_factory(self.config)
         return Run(self.mesh, self.selection, self.config, guidance, out_dir=self.run_dir,
-                   normalization=self.normalization)
+                   normalization=self.normalization, user_vertices=self.user_vertices)
 
 
 @dataclass
