@@ -1,6 +1,6 @@
-"""Shared test fixtures: paths to the shared benchmark meshes and small synthetic meshes.
-
-``RADMESH_SHARED`` overrides the location of the shared folder (default: ``<repo>/../shared``).
+"""Test fixtures: the repository's Spot mesh (``assets/spot.obj``), a stretched Spot
+(``tests/data/``), and small synthetic meshes. Every mesh a test needs is in the repository or built
+here, so the suite runs from a bare clone.
 """
 
 from __future__ import annotations
@@ -18,30 +18,27 @@ import numpy as np
 import pytest
 import trimesh
 
-from tests.machine import shared_dir, unavailable
-
-
-def bench_mesh(name: str) -> Path:
-    """Path of ``<shared>/bench/meshes/<name>``; :func:`unavailable` if this machine lacks it."""
-    p = shared_dir() / "bench" / "meshes" / name
-    if not p.exists():
-        unavailable(f"benchmark mesh {p} is not present on this machine (set RADMESH_SHARED)")
-    return p
+#: Keenan Crane's Spot (public domain), 11533 vertices / 23062 faces, shipped with the repository.
+SPOT = Path(__file__).parents[1] / "assets" / "spot.obj"
 
 
 @pytest.fixture
-def shared_path() -> Path:
-    return shared_dir()
+def spot_path() -> Path:
+    """Path of the repository's ``assets/spot.obj``."""
+    return SPOT
 
 
-@pytest.fixture
-def spot_18k_path() -> Path:
-    return bench_mesh("spot_18k.obj")
+#: Spot remeshed isotropically to 18038 faces (9021 vertices), then stretched smoothly along y
+#: (``y *= 1 + 0.3 (1 + tanh 3z)``) and normalized to [-1,1]^3: ``vertices (9021,3) float64``,
+#: ``faces (18038,3) uint16``. See tests/data/README.md.
+SPOT_STRETCH = Path(__file__).parent / "data" / "spot_18k_stretch.npz"
 
 
-@pytest.fixture
-def spot_58k_path() -> Path:
-    return bench_mesh("spot_58k.obj")
+def spot_stretch() -> tuple[np.ndarray, np.ndarray]:
+    """The stretched Spot of :data:`SPOT_STRETCH`: an irregular closed mesh whose edge lengths vary
+    smoothly, as ``(V (9021,3) float64, F (18038,3) int64)``."""
+    with np.load(SPOT_STRETCH) as z:
+        return np.array(z["vertices"], dtype=np.float64), np.array(z["faces"], dtype=np.int64)
 
 
 def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:

@@ -38,8 +38,8 @@ def test_rest_state_is_identity_sphere_and_open_grid(rotation, ico3, grid):
 
 
 @pytest.mark.parametrize("rotation", MODES)
-def test_rest_state_spot(rotation, spot_18k_path):
-    m = load_mesh(spot_18k_path)
+def test_rest_state_spot(rotation, spot_path):
+    m = load_mesh(spot_path)
     sel = m.vertices[:, 2] > 0.0
     for s in (None, sel):
         d = Deformer(m.vertices, m.faces, s, rotation=rotation)

@@ -76,9 +76,9 @@ def test_off_stl_roundtrip(tmp_path: Path, ico2, suffix):
     np.testing.assert_allclose(np.sort(m.vertices, axis=0), np.sort(V, axis=0), atol=1e-6)
 
 
-def test_bench_mesh_loads(spot_18k_path):
-    m = load_mesh(spot_18k_path)
-    assert (m.n_vertices, m.n_faces) == (9021, 18038)
+def test_spot_mesh_loads(spot_path):
+    m = load_mesh(spot_path)
+    assert (m.n_vertices, m.n_faces) == (11533, 23062)
 
 
 def test_missing_empty_unsupported_unreadable(tmp_path: Path):

@@ -1,8 +1,6 @@
 """Tests for radmesh.remesh: the selection-restricted Botsch-Kobbelt remesher."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import igl
 import numpy as np
 import pytest
@@ -10,26 +8,14 @@ import pytest
 from radmesh.errors import MeshError
 from radmesh.remesh import RemeshResult, remesh
 from radmesh.remesh._topology import build_topology
-from tests.machine import shared_dir, unavailable
+from tests.conftest import spot_stretch as _spot_stretch
 
 
 # ----------------------------------------------------------------------------- helpers / fixtures
 @pytest.fixture(scope="module")
-def meshes_dir() -> Path:
-    d = shared_dir() / "bench" / "meshes"
-    if not d.is_dir():
-        unavailable(f"shared benchmark meshes not found at {d} (set RADMESH_SHARED)")
-    return d
-
-
-def _load(path):
-    V, F = igl.read_triangle_mesh(str(path))
-    return np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int64)
-
-
-@pytest.fixture(scope="module")
-def spot_stretch(meshes_dir):
-    return _load(meshes_dir / "spot_18k_stretch.obj")
+def spot_stretch():
+    V, F = _spot_stretch()
+    return np.ascontiguousarray(V), np.ascontiguousarray(F)
 
 
 def icosphere(n=2):
@@ -142,7 +128,7 @@ def no_flipped_faces(Vin, Fin, r):
     return float(dots.max(1).min()), float(dots[smooth].min())
 
 
-# ----------------------------------------------------------------------------- shared meshes
+# ----------------------------------------------------------------------------- the stretched Spot
 @pytest.mark.parametrize("mult", [1.0, 0.5])
 def test_spot_stretch_quality_and_surface(spot_stretch, mult):
     V, F = spot_stretch

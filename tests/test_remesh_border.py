@@ -16,7 +16,7 @@ from tests.test_remesh import check_common, fq, mean_edge
 
 def fibonacci_sphere(n: int, seed: int, jitter: float, stretch: float):
     """Convex hull of ``n`` Fibonacci points on the unit sphere, jittered, then stretched along y
-    (``y *= 1 + 0.3 stretch (1 + tanh 3z)``, as the shared ``*_stretch`` meshes): an irregular closed mesh
+    (``y *= 1 + 0.3 stretch (1 + tanh 3z)``, as ``tests/data/spot_18k_stretch.npz``): an irregular closed mesh
     whose edges vary in length."""
     rng = np.random.default_rng(seed)
     i = np.arange(n) + 0.5
