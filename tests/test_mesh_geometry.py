@@ -104,3 +104,15 @@ def test_normalize_inverse_and_dict_roundtrip():
         Normalization.from_dict({"center": [0, 0, 0], "scale": -1})
     with pytest.raises(MeshError, match="center"):
         Normalization.from_dict({"scale": 1})
+
+
+def test_voronoi_areas_has_one_entry_per_vertex_with_trailing_unused_vertices():
+    # igl's mass matrix stops at the last vertex a face uses; the area array must still be (n,).
+    from radmesh.mesh import voronoi_areas
+
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 5, 5], [6, 6, 6]])
+    F = np.array([[0, 1, 2]])
+    a = voronoi_areas(V, F)
+    assert a.shape == (5,)
+    np.testing.assert_allclose(a[:3].sum(), 0.5, rtol=1e-12)
+    assert a[3] == 0.0 and a[4] == 0.0

@@ -45,9 +45,7 @@ def principal_curvatures(V, F) -> np.ndarray:
     k = np.zeros((n, 2))
     if len(F) == 0:
         return k
-    area = np.zeros(n)
-    va = voronoi_areas(V, F)                                    # may stop at the last referenced vertex
-    area[:len(va)] = va
+    area = voronoi_areas(V, F)
     LV = cot_laplacian(V, F) @ V                               # ≈ −2H·n·A at interior vertices
     unit = vertex_normals(V, F)
     # corner angles

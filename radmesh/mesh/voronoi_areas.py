@@ -11,7 +11,8 @@ from radmesh.mesh._arrays import as_faces, as_vertices
 def voronoi_areas(V, F) -> np.ndarray:
     """Mixed Voronoi area of every vertex (Meyer et al.: Voronoi cells for non-obtuse triangles,
     area/2 or area/4 splits for obtuse ones), the diagonal of ``igl.massmatrix(V, F, VORONOI)``.
-    They sum to the total surface area.
+    They sum to the total surface area. A vertex that no face uses has area 0 (libigl's matrix stops
+    at the last vertex a face uses; the result is padded to one entry per vertex).
 
     Parameters
     ----------
@@ -31,5 +32,9 @@ def voronoi_areas(V, F) -> np.ndarray:
     """
     V = as_vertices(V)
     F = as_faces(F, len(V))
-    M = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI)
-    return np.asarray(M.diagonal(), dtype=np.float64)
+    out = np.zeros(len(V), dtype=np.float64)
+    if len(F) == 0:
+        return out
+    d = np.asarray(igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal(), dtype=np.float64)
+    out[:len(d)] = d
+    return out

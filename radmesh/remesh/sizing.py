@@ -58,9 +58,7 @@ def curvature_sizing(V, F, target_length: float, *, selection=None, min_ratio: f
         raise ConfigError(f"selection must be a bool mask of shape ({n},), got {sel.shape}")
     out = np.full(n, L)
     kappa = np.abs(principal_curvatures(V, F)).max(1)
-    area = np.zeros(n)
-    va = voronoi_areas(V, F)                                    # may stop at the last referenced vertex
-    area[:len(va)] = va
+    area = voronoi_areas(V, F)
     w = area * sel
     if not w.sum() > 0:
         return out
