@@ -7,7 +7,7 @@ import numpy as np
 
 from radmesh.remesh._assemble import assemble, input_maps, selected_area_and_lock
 from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, collapse_short_edges, compact, flip_valences,
-                                 remove_slivers, split_long_edges, tangential_smooth)
+                                 refine_long_edges, remove_slivers, split_long_edges, tangential_smooth)
 from radmesh.remesh._project import Surface, interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
 
@@ -35,7 +35,7 @@ _FLIP = FlipRule(passes=4, fix_q=0.5, valence=True)
 _FLIP_QUALITY = FlipRule(passes=4, fix_q=0.5, valence=False)
 #: Finally, faces below this quality are repaired by flips and vertex moves (at most this many sweeps).
 _SLIVER_Q = 0.5
-_SLIVER_ROUNDS = 4
+_SLIVER_ROUNDS = 8
 
 
 @dataclass(frozen=True)
@@ -252,6 +252,8 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
     surf = Surface(V, F, opp0, vstart, vfaces, bprev, bnext)
 
     for _it in range(iterations):
+        while refine_long_edges(w, SPLIT_ABOVE)[0] != 0:
+            w = _grow(w)  # too small for all the splits (nothing changed yet)
         while split_long_edges(w, SPLIT_ABOVE)[0] != 0:
             w = _grow(w)  # the arrays are full: the split resumes where it stopped
         collapse_short_edges(w, _COLLAPSE)

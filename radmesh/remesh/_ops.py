@@ -685,7 +685,8 @@ def _edge_exists(c, d, F, opp, vhe, buf):
 
 @njit(nogil=True, cache=True)
 def _flip(w, f, i):
-    """Flip the interior edge ``3 f + i`` (a, b) of faces (a, b, c) and (b, a, d) into (a, d, c), (d, b, c)."""
+    """Flip the interior edge ``3 f + i`` (a, b) of faces (a, b, c) and (b, a, d) into (a, d, c) and
+    (d, b, c)."""
     F, opp, val, vhe, forig = w.F, w.opp, w.val, w.vhe, w.forig
     t = opp[3 * f + i]
     f1 = t // 3
@@ -1155,6 +1156,10 @@ def _relocate(w, surf, v, n):
     return True
 
 
+#: Faces below q_min + this next to a face that cannot be repaired have their far corners moved too.
+_ROOM = 0.15
+
+
 @njit(nogil=True, cache=True)
 def remove_slivers(w, surf, q_min, rounds):
     """Raise every face of the :class:`Work` mesh ``w`` among selected vertices whose quality is below
@@ -1163,11 +1168,13 @@ def remove_slivers(w, surf, q_min, rounds):
     For each such face, in order: flip the one of its edges that most raises the worse quality of the two
     triangles it bounds; else move one of its free corners (selected, not locked, not on a boundary) on
     the input surface ``surf`` (a :class:`radmesh.remesh._project.Surface`) where the worst quality of its
-    one-ring is higher, without folding a face (see :func:`_relocate`). Locked vertices never move, so a face against the selection border is repaired by
-    moving its apex away from the long locked edge that it cannot split. ``rounds`` sweeps at most.
-    Returns the number of flips and moves made.
+    one-ring is higher, without folding a face (see :func:`_relocate`); if the face is still below
+    ``q_min``, also move the far corners of its corners' other faces that are barely above it, so the
+    next sweep has room. Locked vertices never move, so a face against the selection border is repaired
+    by moving its apex away from the long locked edge that it cannot split. ``rounds`` sweeps at most. Returns the number of flips and moves made.
     """
     P, F, opp, vhe, sel, lock, vb, buf = w.P, w.F, w.opp, w.vhe, w.sel, w.lock, w.vb, w.buf
+    ring = np.empty(buf.shape[0], np.int64)
     total = 0
     for _round in range(rounds):
         nfix = 0
@@ -1194,7 +1201,129 @@ def remove_slivers(w, surf, q_min, rounds):
                 if _relocate(w, surf, v, n):
                     nfix += 1
                     break
+            if _quality(P, F[f, 0], F[f, 1], F[f, 2]) >= q_min:
+                continue
+            # its corners are held back by their other faces: move the far corners of those that are
+            # barely above q_min, to make room for the next sweep
+            for k in range(3):
+                v = F[f, k]
+                if lock[v] or vb[v] or not sel[v]:
+                    continue
+                n = fan(v, opp, vhe, buf)
+                if n < 0:
+                    continue
+                for kk in range(n):
+                    ring[kk] = buf[kk] // 3
+                for kk in range(n):
+                    g = ring[kk]
+                    if g == f or _quality(P, F[g, 0], F[g, 1], F[g, 2]) >= q_min + _ROOM:
+                        continue
+                    for c in range(3):
+                        u = F[g, c]
+                        if u == F[f, 0] or u == F[f, 1] or u == F[f, 2] or lock[u] or vb[u] or not sel[u]:
+                            continue
+                        nu = fan(u, opp, vhe, buf)
+                        if nu >= 0 and _relocate(w, surf, u, nu):
+                            nfix += 1
         total += nfix
         if nfix == 0:
             break
     return total
+
+
+@njit(nogil=True, cache=True)
+def refine_long_edges(w, hi):
+    """Split every eligible edge of the :class:`Work` mesh ``w`` longer than ``hi * L_edge`` at its
+    midpoint, all at once, then flip each edge that a split drew across a face, from the new vertex to an
+    old one, when its two opposite vertices are both new: a face whose three edges were split becomes four similar triangles (red
+    refinement) instead of the cascade of bisections :func:`split_long_edges` needs, which leaves many
+    edges too short that the collapse step then removes again.
+
+    Returns ``(status, n_split)``; status 1 means the arrays are too small for all the splits (nothing
+    was changed): grow them and call again.
+    """
+    P, F, opp, vhe, val, sel, Lv, cnt, buf = w.P, w.F, w.opp, w.vhe, w.val, w.sel, w.Lv, w.cnt, w.buf
+    nF = cnt[1]
+    ea = np.empty(3 * nF, np.int64)
+    eb = np.empty(3 * nF, np.int64)
+    n = 0
+    for f in range(nF):
+        if F[f, 0] < 0:
+            continue
+        for i in range(3):
+            h = 3 * f + i
+            t = opp[h]
+            if t != -1 and t < h:
+                continue
+            a = F[f, i]
+            b = F[f, (i + 1) % 3]
+            c = F[f, (i + 2) % 3]
+            if not (sel[a] and sel[b] and sel[c]):
+                continue
+            if t != -1:
+                d = F[t // 3, (t % 3 + 2) % 3]
+                if not sel[d] or d == c:
+                    continue
+            L = 0.5 * (Lv[a] + Lv[b]) * hi
+            if _d2(P, a, b) <= L * L:
+                continue
+            ea[n] = a
+            eb[n] = b
+            n += 1
+    if n == 0:
+        return 0, 0
+    if cnt[0] + n > P.shape[0] or cnt[1] + 2 * n > F.shape[0]:
+        return 1, 0
+    first = cnt[0]
+    ns = 0
+    for k in range(n):
+        # splitting other edges keeps edge (a, b): find its half-edge in a's fan
+        a = ea[k]
+        b = eb[k]
+        nn = fan(a, opp, vhe, buf)
+        h = -1
+        for j in range(nn):
+            g = buf[j]
+            if _tgt(F, g) == b:
+                h = g
+                break
+            if _src(F, prv(g)) == b:
+                h = prv(g)
+                break
+        if h < 0:
+            continue
+        _split(h, w)
+        ea[ns] = a  # the parents of new vertex first + ns
+        eb[ns] = b
+        ns += 1
+    for m in range(first, cnt[0]):
+        for _rep in range(2):
+            nn = fan(m, opp, vhe, buf)
+            done = True
+            for j in range(nn):
+                g = buf[j]
+                x = _tgt(F, g)
+                t = opp[g]
+                if x >= first or t == -1 or x == ea[m - first] or x == eb[m - first]:
+                    continue  # only an edge across a split face, not half of a split edge
+                y = _src(F, prv(g))
+                z = F[t // 3, (t % 3 + 2) % 3]
+                if y < first or z < first or val[x] <= 3 or val[m] <= 3:
+                    continue
+                n0x, n0y, n0z = _fnormal(P, m, x, y)
+                n1x, n1y, n1z = _fnormal(P, x, m, z)
+                sx = n0x + n1x
+                sy = n0y + n1y
+                sz = n0z + n1z
+                m0x, m0y, m0z = _fnormal(P, m, z, y)
+                m1x, m1y, m1z = _fnormal(P, z, x, y)
+                if m0x * sx + m0y * sy + m0z * sz <= 0.0 or m1x * sx + m1y * sy + m1z * sz <= 0.0:
+                    continue
+                if _edge_exists(y, z, F, opp, vhe, w.buf2):
+                    continue
+                _flip(w, g // 3, g % 3)
+                done = False
+                break
+            if done:
+                break
+    return 0, ns

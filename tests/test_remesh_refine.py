@@ -1,0 +1,23 @@
+"""The remesher's refinement of long edges: a face whose three edges are all too long becomes four
+similar triangles (red refinement), not a cascade of bisections that the collapse step undoes again."""
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from radmesh.remesh import remesh
+from tests.test_remesh import check_common, fq, mean_edge
+
+
+def test_all_long_edges_give_one_to_four_subdivision():
+    m = trimesh.creation.icosphere(2)
+    V, F = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    L = 0.5 * mean_edge(V, F)  # every edge is > 4/3 L, every half is in [4/5 L, 4/3 L]
+    r = remesh(V, F, L, iterations=1, smooth=False)
+    check_common(V, F, r)
+    assert len(r.faces) == 4 * len(F)
+    E = np.sort(np.concatenate([r.faces[:, [0, 1]], r.faces[:, [1, 2]], r.faces[:, [2, 0]]]), 1)
+    val = np.bincount(np.unique(E, axis=0).ravel())
+    assert np.array_equal(np.bincount(val), np.bincount(np.r_[np.full(12, 5), np.full(len(r.vertices) - 12, 6)]))
+    # the four children of a face are similar to it: the same qualities, four times over
+    assert np.allclose(np.sort(fq(r.vertices, r.faces)), np.sort(np.repeat(fq(V, F), 4)), atol=1e-12)
