@@ -47,6 +47,8 @@ import radmesh  # noqa: E402,F401  (first: it sets OMP_WAIT_POLICY before torch 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from radmesh.guidance.base import Guidance  # noqa: E402
+
 RES, VIEWS, POOL, HELDOUT, DIST, FOV = 256, 8, 64, 16, 3.0, 40.0
 
 
@@ -135,13 +137,14 @@ class PoolLoss:
         return l1 + sil, float(l1.detach()), float(sil.detach())
 
 
-class PoolGuidance:
+class PoolGuidance(Guidance):
     """The pool loss behind the run's guidance interface (``loss(images, epoch=, alpha=)``)."""
 
     kind = "target"
     deterministic = True
 
     def __init__(self, loss: PoolLoss, schedule: np.ndarray) -> None:
+        super().__init__()
         self.pool_loss, self.schedule, self.last_terms = loss, schedule, {}
 
     def loss(self, images, *, epoch=0, cameras=None, lights=None, alpha=None):
@@ -361,11 +364,28 @@ def main(argv=None) -> None:
     ap.add_argument("--rows", type=Path, default=None, help="also write the per-run rows as JSON")
     ap.add_argument("--merge", type=Path, nargs="+", default=None,
                     help="only print the table of earlier --rows files (e.g. one process per seed)")
+    ap.add_argument("--picture-from", type=Path, default=None,
+                    help="with --picture: draw it from a --save folder of an earlier run instead of running")
     args = ap.parse_args(argv)
     if args.merge:
         import json
 
         print_table([r for p in args.merge for r in json.loads(p.read_text())])
+    if args.picture_from is not None and args.picture is not None:
+        from radmesh.mesh import load_mesh
+
+        pics = []
+        for tname in args.targets.split(","):
+            for m in args.methods.split(","):
+                hits = sorted(args.picture_from.glob(f"{tname}_{m}_*_s0.obj"),
+                              key=lambda p: int(p.stem.split("_")[2]))
+                if hits:
+                    mesh = load_mesh(hits[-1])
+                    pics.append((f"{tname} {m} {hits[-1].stem.split('_')[2]} it", mesh.vertices, mesh.faces))
+            pics.append((f"{tname} target", *TARGETS[tname]()))
+        save_picture(args.picture, pics)
+        print(f"picture: {args.picture}")
+    if args.merge or args.picture_from is not None:
         return
     from radmesh.config import RunConfig
 
@@ -398,6 +418,12 @@ def main(argv=None) -> None:
                     r = dict(target=tname, iters=iters, method=m, seed=seed,
                              **score(V, F, TV, TF, s, held))
                     rows.append(r)
+                    if args.rows is not None:            # after every run: a killed bench keeps its rows
+                        import json
+
+                        from radmesh.atomic import atomic_write_text
+
+                        atomic_write_text(args.rows, json.dumps(rows, indent=1))
                     if args.save is not None:
                         from radmesh.mesh import save_mesh
 
@@ -412,12 +438,6 @@ def main(argv=None) -> None:
                 pics.append((f"{tname} target", TV, TF))
     print()
     print_table(rows)
-    if args.rows is not None:
-        import json
-
-        from radmesh.atomic import atomic_write_text
-
-        atomic_write_text(args.rows, json.dumps(rows, indent=1))
     if args.picture is not None and pics:
         save_picture(args.picture, pics)
         print(f"picture: {args.picture}")
