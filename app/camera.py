@@ -1,7 +1,10 @@
 """Screen-space projection matching polyscope's view camera.
 
 Polyscope exposes no projection-matrix getter, so the projection is rebuilt from the view matrix,
-the vertical field of view, the aspect ratio and the window size (see research/gui.md §3.1).
+the vertical field of view, the aspect ratio and the window size: for a camera-space point
+(xc, yc, zc), xn = xc/(−zc·tan(fov/2)·aspect), yn = yc/(−zc·tan(fov/2)), and the window pixel is
+((xn+1)/2·W, (1−yn)/2·H) (origin top-left; imgui and ``ps.pick`` use window pixels, not buffer pixels).
+In orthographic mode polyscope's half-height is 2·tan(fov/2)·length_scale.
 """
 
 from __future__ import annotations

@@ -8,8 +8,8 @@ an unknown field raises :class:`~radmesh.errors.ConfigError` naming the dotted f
 
 Sources, in order of precedence (later wins):
 
-1. the preset (``RunConfig.preset("local")`` / ``"global"``, the paper's values; see
-   research/official-radmesh.md §7.2), chosen by the ``preset`` key of a file or dict;
+1. the preset (``RunConfig.preset("local")`` / ``"global"``, the paper's values, or ``"fit"``; see
+   docs/method.md, "Presets"), chosen by the ``preset`` key of a file or dict;
 2. a TOML or JSON file (``RunConfig.from_file``), partial, with nested tables / objects;
 3. dotted overrides (``cfg.with_overrides(["deform.lam=6"])``), values parsed as JSON literals and
    falling back to a plain string.
@@ -327,7 +327,7 @@ class OptimConfig(_Section):
 
 @dataclass(frozen=True)
 class ScaleClampConfig(_Section):
-    """Clamp applied to the per-vertex scale parameters q[:,3:6] (research note §2.2).
+    """Clamp applied to the per-vertex scale parameters q[:,3:6] (docs/method.md, "The local step").
 
     ``mode``: ``"softcap"`` (identity up to ~0.91·max then a smooth C¹ sigmoid cap toward ``max``
     with sharpness ``k`` (>= 4), plus a hard floor ``min``; local preset: min 0.005, max 10, k 12),
@@ -433,7 +433,7 @@ class RenderConfig(_Section):
 
 @dataclass(frozen=True)
 class RemeshConfig(_Section):
-    """Periodic remeshing (research note §3.3).
+    """Periodic remeshing (docs/method.md, "Remeshing").
 
     Parameters
     ----------
@@ -529,7 +529,8 @@ class RemeshConfig(_Section):
 
 @dataclass(frozen=True)
 class InflateConfig(_Section):
-    """Initial inflation of the selection along its normals (research note §4.2; local preset only).
+    """Initial inflation of the selection along its normals (local preset only; docs/method.md,
+    "Preprocessing").
 
     The push is ``amount`` if set, else min(cap, a^(−b·∛V_sel)) with V_sel the hole-closed
     selection volume. The selection is first eroded by ``erode_iters`` uniform-Laplacian rounds of
@@ -761,7 +762,8 @@ class RunConfig(_Section):
     @classmethod
     def _make_preset(cls, name: str) -> "RunConfig":
         """The paper's hyperparameters: ``"local"`` (a selected region, with initial inflation) or
-        ``"global"`` (the whole mesh). See research/official-radmesh.md §7.2 and issue 6."""
+        ``"global"`` (the whole mesh), and ``"fit"`` (template fitting, not from the paper). See
+        docs/method.md, "Presets"."""
         if name not in _PRESET_VALUES:
             raise ConfigError(f"preset must be one of {', '.join(map(repr, PRESETS))}, got {name!r}")
         return _build(cls, _PRESET_VALUES[name], "")

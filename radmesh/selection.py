@@ -398,7 +398,7 @@ def grow_selection(F, mask, rings: int) -> np.ndarray:
 
 
 def erode_selection(F, mask, iters: int, lam: float = 0.5, threshold: float = 0.99) -> np.ndarray:
-    """The official selection erosion (research note §4.2): smooth the 0/1 mask σ with ``iters``
+    """The official selection erosion (docs/method.md, "Preprocessing"): smooth the 0/1 mask σ with ``iters``
     rounds of σ ← σ + lam·L_u σ (uniform Laplacian) and keep σ > ``threshold``.
 
     With the defaults (2 rounds, λ = 0.5, 0.99) this removes about two rings along a border: the

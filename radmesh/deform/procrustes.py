@@ -4,7 +4,7 @@ For a vertex i with constant edge covariance E_i (3×3, symmetric) and normal te
 the covariance is S_i = E_i + c_i·t_iᵀ (t_i the unit target normal). With S = U·Σ·Vᵀ:
 
 * ``official``: E_i is built with the negative solver-Laplacian weights and R = U·diag(−1,−1,1)·Vᵀ
-  (the official code's convention, research note §2.2); no reflection fix.
+  (the official code's convention, docs/method.md "Sign convention"); no reflection fix.
 * ``textbook``: positive weights and R = V·diag(1,1,d)·Uᵀ with d = det(V·Uᵀ) (a proper rotation).
 
 Both are written as R₀ = Ũ·Vᵀ with Ũ = U·diag(σ-signs) and signed singular values s̃, which gives

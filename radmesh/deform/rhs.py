@@ -2,7 +2,8 @@
 
 For the free vertex a of face f = (a,b,c): b_a += (ΔM_a + ΔM_b + ΔM_c)·g_{f,a}, with the constant
 per-corner vector g_{f,a} = κ_ab(v_a − v_b) + κ_ca(v_a − v_c), κ = ω/(faces on the edge)/3 (the
-face-averaged Σ_f/3 of the research note §2.3). The map is linear in ΔM; its backward is the
+face-averaged Σ_f/3 of the official spokes-and-rims right-hand side, docs/method.md "The global
+step"). The map is linear in ΔM; its backward is the
 transpose. CPU uses fused numba kernels, other devices torch gathers/scatters.
 """
 

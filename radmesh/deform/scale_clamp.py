@@ -16,7 +16,7 @@ _MODES = ("softcap", "leaky", "none")
 
 @dataclass(frozen=True)
 class ScaleClamp:
-    """A differentiable clamp applied elementwise to the scale parameters (research note §2.2).
+    """A differentiable clamp applied elementwise to the scale parameters (docs/method.md, "The local step").
 
     Modes
     -----

@@ -1,6 +1,6 @@
 """Cascaded score distillation (CSD) with DeepFloyd IF stage I (64²) and stage II (64→256²).
 
-Method (research/official-radmesh.md §6, render.md B.1). For renders R (B,3,H,W) in [0,1]:
+Method (docs/method.md, "Guidance"). For renders R (B,3,H,W) in [0,1]:
 
 1. R is resized to ``resize_to``² (antialiased bicubic; the paper's 512²→224²) and mapped to
    I = 2R − 1.

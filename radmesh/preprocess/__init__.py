@@ -1,4 +1,4 @@
-"""Preprocessing before a run's initial remesh (research note §3.3, §4).
+"""Preprocessing before a run's initial remesh (docs/method.md, "Remeshing" and "Preprocessing").
 
 - :func:`selection_volume`: hole-closed volume of the selected surface;
 - :func:`inflation_amount` and :func:`inflate`: the initial inflation of the local preset;

@@ -1,4 +1,4 @@
-"""Initial inflation of the selection along its normals (research note §4.2)."""
+"""Initial inflation of the selection along its normals (docs/method.md, "Preprocessing")."""
 
 from __future__ import annotations
 

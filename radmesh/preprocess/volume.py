@@ -1,4 +1,5 @@
-"""Hole-closed volume of a vertex selection (research note §4.3), without pymeshlab."""
+"""Hole-closed volume of a vertex selection (the official code closes the holes with pymeshlab; this
+closes each boundary loop with a fan, docs/method.md "Preprocessing")."""
 
 from __future__ import annotations
 

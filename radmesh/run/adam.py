@@ -1,7 +1,8 @@
 """A tiny Adam whose per-element state can be carried through a remesh.
 
 The moments live as plain ``(V,6)`` tensors next to the parameter, so a remesh can interpolate them
-like any other per-vertex attribute, and the step count survives (research note §3.4). The update is
+like any other per-vertex attribute, and the step count survives (the official code keeps it across
+a remesh too; docs/method.md, "The optimizer"). The update is
 exactly torch's Adam (no weight decay, no amsgrad)::
 
     m ← β1·m + (1−β1)·g

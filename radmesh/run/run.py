@@ -1,6 +1,6 @@
 """``Run``: one edit, i.e. one remesh-aware optimization, advanced one epoch at a time.
 
-The loop of the paper (research note §1.2), in the order one epoch runs it::
+The loop of the paper (docs/architecture.md, "One epoch"), in the order one epoch runs it::
 
     x      = deformer(q)                         # local Procrustes + global Poisson/ARAP solve
     images = render(x, 8 random views)           # differentiable rasterizer
