@@ -124,7 +124,8 @@ def _rotation_angles_deg(rotation, tilt_deg, lam=8.0):
 
 
 def test_official_rotation_response_matches_note():
-    # research note §2.2: 5° → ≈9.8°, 15° → ≈25.7°, 30° → ≈38°, 60° → ≈41° (saturation)
+    # the official convention over-rotates and saturates near 40° (docs/method.md, "Sign convention"):
+    # 5° → ≈9.8°, 15° → ≈25.7°, 30° → ≈38°, 60° → ≈41°
     for tilt, expect in [(5, 9.8), (15, 25.7), (30, 38.0), (60, 41.0)]:
         ang, _ = _rotation_angles_deg("official", tilt)
         assert abs(np.median(ang) - expect) < 1.5, (tilt, np.median(ang))
