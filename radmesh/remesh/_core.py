@@ -33,6 +33,9 @@ _CLEANUP = CollapseRule(below=0.4, max_edge=1.6, cos_min=0.5, passes=2, midpoint
 #: it), and after the cleanup only that quality rule.
 _FLIP = FlipRule(passes=4, fix_q=0.5, valence=True)
 _FLIP_QUALITY = FlipRule(passes=4, fix_q=0.5, valence=False)
+#: The target at a selection-border vertex is at least this times its longest fixed border edge (the
+#: edge is then inside the BK band 4/3 of the target).
+_BORDER_GRADE = 0.75
 #: Finally, faces below this quality are repaired by flips and vertex moves (at most this many sweeps).
 _SLIVER_Q = 0.5
 _SLIVER_ROUNDS = 8
@@ -119,6 +122,26 @@ def _grow(w: Work) -> Work:
         else:
             out[name] = _grown(a, capV, _FILL.get(name, 0))
     return Work(**out)
+
+
+def _graded_at_border(V, F, sel, Lv):
+    """``Lv`` raised at the selection border to at least ``_BORDER_GRADE`` x its longest fixed edge.
+
+    An edge between two selected vertices of a face that touches an unselected vertex never changes, and
+    at a fine target it can be several times the target; the faces against it can only be good if their
+    apex is far from it, so the target grows towards the border (new vertices inherit the mean target of
+    the edge they split, which spreads the grading over a few rings).
+    """
+    T = F[~sel[F].all(1)]
+    E = np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]])
+    E = E[sel[E].all(1)]
+    if not len(E):
+        return Lv
+    ell = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1) * _BORDER_GRADE
+    out = Lv.copy()
+    np.maximum.at(out, E[:, 0], ell)
+    np.maximum.at(out, E[:, 1], ell)
+    return out
 
 
 def _identity_result(V, F, sel, attributes):
@@ -229,6 +252,7 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
         return _identity_result(V, F, sel, A)
 
     a_sel, lock = selected_area_and_lock(V, F, sel)
+    Lv = _graded_at_border(V, F, sel, Lv)
     vstart, vfaces, vface, bout, bprev, bnext = input_maps(F, nV, opp0)
     # sharp boundary corners (turning by more than ~30 degrees) are kept where they are
     bv = np.nonzero(bout >= 0)[0]
