@@ -166,11 +166,17 @@ def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=Non
            smooth: bool = True) -> RemeshResult:
     """Isotropic Botsch–Kobbelt remeshing restricted to a vertex selection, carrying attributes.
 
-    Each iteration: split every eligible edge longer than 4/3·L (until none is left), collapse edges
-    shorter than 4/5·L (rejecting collapses that would create an edge longer than 4/3·L, flip a face,
-    break manifoldness or drop a valence below 3), flip edges towards valence 6 (4 on a boundary),
-    smooth tangentially (area-weighted centroids) and project the moved vertices onto the input surface
-    (boundary vertices onto the input boundary) by a local walk.
+    Each iteration: split every eligible edge longer than 4/3·L (all at once with red refinement, then
+    longest-edge bisection until none is left), collapse edges shorter than 4/5·L (rejecting collapses
+    that would create an edge longer than 4/3·L, flip a face, break manifoldness or drop a valence
+    below 3), flip edges towards valence 6 (4 on a boundary), smooth tangentially (area-weighted
+    centroids) and project the moved vertices onto the input surface (boundary vertices onto the input
+    boundary) by a local walk. Finally, very short edges are collapsed onto an endpoint and faces of
+    quality below 0.5 are repaired by flips and vertex moves on the input surface.
+
+    The fixed edges along the selection border cannot be split, so the target grows towards them
+    (at least 0.75x the longest fixed edge at each border vertex) and the faces against them stay well
+    shaped at fine targets.
 
     Only edges whose surrounding faces have all three vertices selected change, and selected vertices
     that share a face with an unselected one are not moved, so every face that touches an unselected
