@@ -15,6 +15,7 @@ from radmesh.config import ABLATIONS, RunConfig
 from radmesh.deform import Deformer, ScaleClamp
 from radmesh.errors import ConfigError
 from radmesh.guidance import make_guidance
+from radmesh.guidance.base import Guidance
 from radmesh.mesh import mean_edge_length
 from radmesh.run import Run
 from tests.shapes import bump_cap
@@ -166,7 +167,7 @@ def test_use_avglen_inflated_measures_after_inflation(tmp_path):
     assert RunConfig.preset("local").remesh.use_avglen == "original"
 
 
-class _NoGuidance:
+class _NoGuidance(Guidance):
     """A guidance that is never asked for a loss (the test only builds runs)."""
 
     def loss(self, *a, **k):  # pragma: no cover - not called

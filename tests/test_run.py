@@ -12,6 +12,7 @@ import trimesh
 from radmesh.config import RunConfig
 from radmesh.errors import RunError, SelectionError
 from radmesh.guidance import make_guidance
+from radmesh.guidance.base import Guidance
 from radmesh.mesh import face_quality
 from radmesh.run import Run, load_snapshot
 from tests.shapes import bump_cap
@@ -250,10 +251,11 @@ def test_layers_lengths_and_snapshot_roundtrip(grown):
         assert disk.layers["face_quality"].shape == (s.n_faces,)
 
 
-class _Flaky:
+class _Flaky(Guidance):
     """Wraps a guidance: poisons some gradient entries with NaN, or raises Ctrl-C at an epoch."""
 
     def __init__(self, inner, *, nan_epochs=(), interrupt_at=None):
+        super().__init__()
         self.inner, self.nan_epochs, self.interrupt_at = inner, set(nan_epochs), interrupt_at
         self.last_terms = {}
 

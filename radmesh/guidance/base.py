@@ -39,6 +39,11 @@ class Guidance(ABC):
 
     kind: str = "base"
 
+    #: Whether the same images and views always give the same loss (no noise and no timestep
+    #: drawn). A run then reuses the first backward's gradient for the later accumulation steps of
+    #: an epoch instead of running the loss again. False unless a subclass is sure.
+    deterministic: bool = False
+
     def __init__(self, *, seed: int = 0, device: torch.device | str = "cpu") -> None:
         self.device = torch.device(device)
         self.seed = int(seed)

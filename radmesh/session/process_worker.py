@@ -52,8 +52,9 @@ _ALL = (*EVERY_EPOCH, *PERIODIC, *AT_REMESH)
 
 
 @dataclass
-class RunState:
-    """The full state of a run at one moment, sent from the child (picklable).
+class MirrorState:
+    """What a :class:`RunMirror` shows of a run at one moment, sent from the child (picklable);
+    the resumable state of a run is :class:`radmesh.run.RunState`.
 
     Shapes: ``vertices (V,3) float64`` (normalized frame), ``faces (F,3) int64``,
     ``selection (V,) bool``, ``face_origin (F,) int64``, ``original_xyz (V,3) float64`` or None,
@@ -79,8 +80,9 @@ class RunMirror:
     """The parent's view of a run stepped in a child process: the interface the session's hooks
     and the viewer read from a ``Run`` (``epoch``, ``total_epochs``, ``seconds``, ``normalization``,
     ``vertices``, ``faces``, ``selection``, ``face_origin``, ``original_xyz``,
-    ``original_vertices``, ``snapshots``, ``layers(names)``), kept up to date by the worker's
-    receiver thread."""
+    ``original_vertices``, ``snapshots``, ``layers(names)``, ``done``: the
+    :class:`radmesh.run.protocols.RunLike` protocol), kept up to date by the worker's receiver
+    thread."""
 
     epoch: int = 0
     total_epochs: int = 0
@@ -95,7 +97,7 @@ class RunMirror:
     snapshots: list[Snapshot] = field(default_factory=list)
     layer_values: dict[str, np.ndarray] = field(default_factory=dict)
 
-    def apply(self, s: RunState) -> None:
+    def apply(self, s: MirrorState) -> None:
         """Take a full state from the child."""
         self.epoch, self.total_epochs, self.seconds = s.epoch, s.total_epochs, s.seconds
         self.normalization = s.normalization
@@ -119,13 +121,13 @@ class RunMirror:
         return self.epoch >= self.total_epochs
 
 
-def _run_state(run: Any, layers: dict | None, first: bool) -> RunState:
+def _run_state(run: Any, layers: dict | None, first: bool) -> MirrorState:
     if layers is None or not set(layers) >= set(_ALL):
         layers = run.layers() if hasattr(run, "layers") else None
     fo = getattr(run, "face_origin", None)
     ox = getattr(run, "original_xyz", None)
     ov = getattr(run, "original_vertices", None) if first else None
-    return RunState(int(run.epoch), int(run.total_epochs), float(getattr(run, "seconds", 0.0)),
+    return MirrorState(int(run.epoch), int(run.total_epochs), float(getattr(run, "seconds", 0.0)),
                     getattr(run, "normalization", None), np.array(run.vertices, np.float64),
                     np.array(run.faces, np.int64), np.array(run.selection, bool),
                     np.full(len(run.faces), -1, np.int64) if fo is None else np.array(fo, np.int64),
@@ -140,7 +142,7 @@ class _ChildQueue:
 
     def __init__(self, q: Any, worker: "_ChildWorker") -> None:
         self.q, self.w = q, worker
-        self._cached: tuple[Update, RunState | None] | None = None
+        self._cached: tuple[Update, MirrorState | None] | None = None
 
     def put(self, u: Update, timeout: float | None = None) -> None:
         w = self.w
@@ -331,7 +333,7 @@ class ProcessRunWorker(_ConsumerSide):
         except Exception as e:  # bookkeeping must not kill the receiver; report it
             self.error = self.error or f"{type(e).__name__} in a session hook: {e}"
 
-    def _handle(self, u: Update, stats: dict, state: RunState | None) -> None:
+    def _handle(self, u: Update, stats: dict, state: MirrorState | None) -> None:
         self.epochs_stepped = int(stats["epochs_stepped"])
         self.step_seconds = float(stats["step_seconds"])
         self.layer_seconds = float(stats["layer_seconds"])
