@@ -244,7 +244,7 @@ def execute(spec: dict) -> dict:
     Returns a dict: ``id``, ``status`` ("done" or "failed"), ``error``, ``epoch``, ``total``,
     ``resumed_from`` (the epoch a resumed run continued from, else None), ``pid``, ``host``,
     ``guidance_loads`` (this process's count so far), ``metrics`` (the ``radmesh eval`` numbers),
-    ``timings`` and, without a shared filesystem, ``archive`` (the run folder, see
+    ``timings``, ``started`` / ``ended`` (Unix times) and, without a shared filesystem, ``archive`` (the run folder, see
     :func:`pack_folder`).
     """
     from radmesh.batch.jobs import Job
@@ -255,7 +255,7 @@ def execute(spec: dict) -> dict:
     rep = _Reporter(spec.get("board"), job.id)
     res: dict[str, Any] = {"id": job.id, "status": "failed", "error": None, "epoch": 0, "total": None,
                            "resumed_from": None, "pid": os.getpid(), "host": socket.gethostname(),
-                           "metrics": None, "archive": None, "timings": {}}
+                           "metrics": None, "archive": None, "timings": {}, "started": time.time()}
     rep.state(state="running", pid=os.getpid(), host=res["host"], epoch=0)
     set_threads(int(spec.get("threads", 1)))
     try:
@@ -288,6 +288,7 @@ def execute(spec: dict) -> dict:
         rep.event("failed with an unexpected error:\n" + traceback.format_exc())
     res["guidance_loads"] = CACHE.loads
     res["timings"]["total"] = time.perf_counter() - t0
+    res["ended"] = time.time()
     return res
 
 
