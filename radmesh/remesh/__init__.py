@@ -15,8 +15,12 @@ What integrators can rely on:
 - Every selected output vertex that moved lies on the input surface at ``(bary_face, bary)``; its
   attribute row is the barycentric interpolation there (attributes are never smoothed).
 - ``target_length`` may be a float or a ``(V,)`` array (per-vertex sizing).
-- The kernels are compiled with ``cache=True``: the first call in a fresh environment compiles for
-  ~11 s; later processes load the cache in ~0.3 s.
+- Faces it creates or changes are repaired towards face quality >= 0.5 by flips and moves on the input
+  surface (bench/remesh_bench.py checks the minimum over them); the repair is local, so it can fall
+  short next to slivers the input already had.
+- The kernels are compiled with ``cache=True``: the first call in a fresh environment compiles them
+  (126 s measured on a shared 2-core machine at load average ~12); later processes load the cache
+  (first call 3.2 s there, import included).
 """
 from radmesh.remesh._core import RemeshResult, remesh
 
