@@ -20,7 +20,7 @@ What integrators can rely on:
   short next to slivers the input already had.
 - The kernels are compiled with ``cache=True``: the first call in a fresh environment compiles them
   (126 s measured on a shared 2-core machine at load average ~12); later processes load the cache
-  (first call 3.2 s there, import included).
+  (first call 3.2 s there, after a 2.2 s import).
 """
 from radmesh.remesh._core import RemeshResult, remesh
 
