@@ -3,6 +3,7 @@ unusable output folder, and the file modes of what a run writes."""
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -436,7 +437,9 @@ def test_outputs_respect_the_umask(problem, tmp_path):
 def _eval(capsys, *args: str) -> tuple[int, dict | None, str]:
     from radmesh.evaluate.cli import eval_main
 
-    rc = eval_main([*args, "--json", "--no-pictures", "--samples", "300"])
+    # Several paths without --out write their table into the working folder: keep it out of the repo.
+    with contextlib.chdir(tempfile.mkdtemp()):
+        rc = eval_main([*args, "--json", "--no-pictures", "--samples", "300"])
     cap = capsys.readouterr()
     return rc, (json.loads(cap.out) if cap.out.strip() else None), cap.err
 
