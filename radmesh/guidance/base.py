@@ -60,6 +60,11 @@ class Guidance(ABC):
             self._terms = terms
         return dict(terms)
 
+    def last_terms_unread(self) -> dict[str, torch.Tensor | float]:
+        """``last_terms`` as the last ``loss`` call assigned them: 0-dim tensors are not read back
+        (a run collects an epoch's values and reads them in one transfer), floats stay floats."""
+        return dict(self._terms)
+
     @last_terms.setter
     def last_terms(self, terms: dict[str, Any]) -> None:
         self._terms = {k: (v.detach() if isinstance(v, torch.Tensor) else float(v)) for k, v in dict(terms).items()}

@@ -45,16 +45,16 @@ class Adam:
     def zero_grad(self) -> None:
         self.param.grad = None
 
-    def sanitize_grad(self) -> int:
-        """Zero non-finite gradient entries in place; return how many there were."""
+    def sanitize_grad(self) -> torch.Tensor:
+        """Zero non-finite gradient entries in place; return how many there were, as a 0-dim
+        int64 tensor on the gradient's device (reading it is the caller's choice: nothing here
+        waits for the device)."""
         g = self.param.grad
         if g is None:
-            return 0
+            return torch.zeros((), dtype=torch.int64, device=self.param.device)
         bad = ~torch.isfinite(g)
-        n = int(bad.sum())
-        if n:
-            g[bad] = 0.0
-        return n
+        g.masked_fill_(bad, 0.0)
+        return bad.sum()
 
     @torch.no_grad()
     def step(self) -> None:

@@ -380,6 +380,9 @@ class Run:
                                  scale_clamp=self._scale_clamp(), rotation=dc.rotation,
                                  device=str(self.device))
         self.q = self.deformer.initial_quantity().detach().clone().requires_grad_(True)
+        # q's version counter when an epoch's end last saw q and deformer(q) finite (None: never)
+        self._q_checked: int | None = None
+        self._next_extent: float | None = None  # the extent of deformer(q) at that check
         self._faces_t = torch.as_tensor(self.faces.astype(np.int32), device=self.device)
         from radmesh.render import topology_hash
 
@@ -444,14 +447,18 @@ class Run:
         rc = self.config.render
         extent = 1.0
         if rc.adapt_distance and self.epoch >= 1:
-            xd = x.detach()
-            lo, hi = xd.min(0).values, xd.max(0).values
-            extent = float(((hi - lo) / 2).max())
+            if self._q_checked == self.q._version and self._next_extent is not None:
+                extent = self._next_extent  # x is deformer(q) of the last epoch's end, read back then
+            else:
+                xd = x.detach()
+                lo, hi = xd.min(0).values, xd.max(0).values
+                extent = float(((hi - lo) / 2).max())
+        # built on the host (where the generator draws) and uploaded: nothing is read back
         cams = sample_cameras(rc.views, elevation=tuple(rc.elevation), azimuth=tuple(rc.azimuth),
                               distance=tuple(rc.distance), fov=tuple(rc.fov), generator=self.generator,
-                              extent=extent, fov_truncation_bug=rc.fov_truncation_bug, device=self.device)
+                              extent=extent, fov_truncation_bug=rc.fov_truncation_bug, device="cpu")
         lights = default_lights(cams, power=rc.light_power, generator=self.generator)
-        return cams, lights
+        return cams.to(self.device), lights.to(self.device)
 
     def step(self) -> EpochInfo:
         """Run one epoch and return what it did.
@@ -482,7 +489,10 @@ class Run:
         t = time.perf_counter()
         x = self.deformer(self.q.clone())  # the clone keeps the leaf out of the graph's saved tensors
         tm["deform"] = time.perf_counter() - t
-        if not torch.isfinite(x).all():
+        # the end of every epoch checks q and deformer(q), which is this x; only a q not checked
+        # since its last change (a new base, a resumed or rolled-back run, an edit from outside)
+        # costs a read here
+        if self._q_checked != self.q._version and not bool(torch.isfinite(x).all()):
             self._nan_stop(epoch)
         t = time.perf_counter()
         cams, lights = self._cameras(x)
@@ -491,9 +501,10 @@ class Run:
         tm["render"] = time.perf_counter() - t
 
         self.adam.zero_grad()
-        total = 0.0
-        terms: dict[str, float] = {}
-        nan_grads = 0
+        # per accumulation step, left on the device until the epoch's one read below
+        step_losses: list[torch.Tensor] = []
+        step_terms: list[dict[str, torch.Tensor | float]] = []
+        step_nan: list[torch.Tensor] = []
         tm["loss"] = tm["backward"] = tm["step"] = 0.0
         # A deterministic guidance (the offline target) gives the same gradient on every pass over
         # the same renders, so later passes reuse the first one instead of another backward.
@@ -514,25 +525,46 @@ class Run:
                 if reuse and self.q.grad is not None:
                     g_first = self.q.grad.detach().clone()
             t = time.perf_counter()
-            nan_grads += self.adam.sanitize_grad()
+            step_nan.append(self.adam.sanitize_grad())
             self.adam.step()
             if oc.zero_between:
                 self.adam.zero_grad()
             tm["step"] += time.perf_counter() - t
-            total += float(loss.detach()) / oc.accum_steps
-            for name, val in self.guidance.last_terms.items():
-                terms[name] = terms.get(name, 0.0) + float(val) / oc.accum_steps
-        self.nan_grad_total += nan_grads
+            step_losses.append(loss.detach())
+            step_terms.append(self.guidance.last_terms_unread())
         self._last_images = images.detach()
 
         with torch.no_grad():
             x_new = self.deformer(self.q.detach()).detach()
-        if not torch.isfinite(x_new).all() or not torch.isfinite(self.q).all():
+        # The epoch's one host read: the new vertices, their and q's finiteness, the non-finite
+        # gradient counts and the losses, in one transfer (float64 holds each of them exactly).
+        values = [torch.isfinite(x_new).all() & torch.isfinite(self.q.detach()).all(), *step_nan,
+                  *step_losses, *(v for d in step_terms for v in d.values() if isinstance(v, torch.Tensor))]
+        dev = x_new.device
+        flat = torch.cat([x_new.reshape(-1).to(torch.float64),
+                          torch.stack([v.reshape(()).to(device=dev, dtype=torch.float64) for v in values])]).cpu()
+        read = iter(flat[x_new.numel():].tolist())
+        finite = next(read) == 1.0
+        nan_grads = int(sum(next(read) for _ in step_nan))
+        total = 0.0
+        for _ in step_losses:
+            total += next(read) / oc.accum_steps
+        terms: dict[str, float] = {}
+        for d in step_terms:
+            for name, val in d.items():
+                val = next(read) if isinstance(val, torch.Tensor) else float(val)
+                terms[name] = terms.get(name, 0.0) + val / oc.accum_steps
+        self.nan_grad_total += nan_grads
+        if not finite:
             self._nan_stop(epoch)
+        self._q_checked = self.q._version
+        xs = flat[:x_new.numel()].numpy().reshape(x_new.shape)
+        lo, hi = xs.min(0).astype(np.float32), xs.max(0).astype(np.float32)  # the float32 ops of _cameras
+        self._next_extent = float(((hi - lo) / np.float32(2)).max())
         # The deformer works in float32; the unselected (pinned) rows are taken from the float64 base
         # so that they stay bit-identical through every bake.
         cur = self.base_vertices.copy()
-        cur[self.selection] = x_new.cpu().numpy().astype(np.float64)[self.selection]
+        cur[self.selection] = xs[self.selection]
         self._current = cur
         self.epoch = epoch
 
