@@ -164,17 +164,27 @@ class Panels:
         _, ui.npy_text = psim.InputText(".npy", ui.npy_text)
         if self._button(psim, "Save selection"):
             try:
-                p = save_selection(ui.npy_text, shown.selection)
+                p = save_selection(ui.npy_text, shown.selection, self._selection_numbering(shown))
                 self.note(f"saved {int(shown.selection.sum())} selected vertices to {p}")
             except (OSError, RadmeshError) as e:
                 self.error(f"cannot save selection: {e}")
         psim.SameLine()
         if self._button(psim, "Load selection"):
             try:
-                self.set_selection(load_selection(ui.npy_text, len(shown.V), require_nonempty=False))
+                self.set_selection(load_selection(ui.npy_text, self._selection_numbering(shown) or len(shown.V),
+                                                  require_nonempty=False))
                 self.note(f"loaded {ui.npy_text}: {int(shown.selection.sum())} vertices selected")
             except RadmeshError as e:
                 self.error(str(e))
+
+    def _selection_numbering(self, shown: Shown) -> Any:
+        """The loaded input mesh (with its weld map) while the original is shown, so selection
+        files number the mesh file's vertices as ``radmesh run --select`` does; None for an edit's
+        remeshed geometry, whose files number its own vertices."""
+        mesh = self.input_mesh
+        if shown.node_id == "original" and mesh is not None and len(mesh.vertices) == len(shown.V):
+            return mesh
+        return None
 
     def _prompt_panel(self, psim: Any, ui: Controls, shown: Shown) -> None:
         _, ui.prompt = psim.InputText("prompt", ui.prompt)

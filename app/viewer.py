@@ -57,6 +57,9 @@ class Viewer(Panels, LayersView, LiveDisplay):
                  options: ViewerOptions | None = None) -> None:
         self.opt = options or ViewerOptions()
         self.session: Session | None = None
+        # The mesh as loaded from its file (with its weld map), while the session is the one opened
+        # from that file: selection files of the original number the file's vertices.
+        self.input_mesh: Any = None
         self.errors: list[str] = []
         self.status = ""
         self.ui = Controls(mesh_path_text=str(mesh_path or self.opt.default_mesh),
@@ -131,10 +134,13 @@ class Viewer(Panels, LayersView, LiveDisplay):
             return False
         self._stop_worker()
         self.session = session
+        self.input_mesh = mesh
         self.ui.compare_marks = []
         self.ui.mesh_path_text = str(path)
         self.show_node("original", 0)
-        self.note(f"opened {path} ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)")
+        weld = mesh.weld_note() if hasattr(mesh, "weld_note") else None
+        self.note(f"opened {path} ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)"
+                  + (f"; {weld}" if weld else ""))
         return True
 
     def open_session(self, directory: str | Path) -> bool:
@@ -145,6 +151,7 @@ class Viewer(Panels, LayersView, LiveDisplay):
             return False
         self._stop_worker()
         self.session = s
+        self.input_mesh = None
         self.ui.compare_marks = []
         self.ui.session_text = str(directory)
         self.show_node(s.current, -1)

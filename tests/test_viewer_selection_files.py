@@ -77,3 +77,48 @@ def test_cli_accepts_and_refuses_the_same_files(tmp_path, capsys):
     rc = cli_main(["run", str(mesh), "--select", str(bad), *common, "--out", str(tmp_path / "bad")])
     err = capsys.readouterr().err
     assert rc == 2 and str(n + 5) in err
+
+
+@pytest.mark.gui
+def test_viewer_reads_selections_of_a_split_vertex_file_through_the_weld_map(gl, tmp_path):
+    # The mesh file has one `v` line per face corner; a selection file numbers those lines. The
+    # viewer, like `radmesh run --select`, maps it through the loader's weld map, and says once
+    # that duplicates were welded.
+    from app.viewer import Viewer
+    from radmesh.mesh import load_mesh
+    from tests.test_selection_weld import _split_obj
+
+    ps = gl
+    ps.remove_everything()
+    obj = tmp_path / "split.obj"
+    V, F, owner = _split_obj(obj)
+    intended = np.argsort(-V[:, 2])[:26]
+    idx = tmp_path / "cap.txt"
+    idx.write_text(" ".join(str(np.flatnonzero(owner == i)[0]) for i in intended))
+    mask = tmp_path / "cap.npy"
+    np.save(mask, np.isin(owner, intended))                 # one entry per file vertex (3840)
+    v = Viewer(obj, tmp_path / "session")
+    v.attach()
+    try:
+        assert "welded" in v.status, v.status
+        # the welded numbering is the loader's own: find the intended vertices by position
+        pts = {tuple(x) for x in V[intended]}
+        want = np.array([tuple(x) in pts for x in load_mesh(obj).vertices])
+        assert want.sum() == 26
+        for p in (idx, mask):
+            v.set_selection(np.zeros(len(v.shown.V), bool))
+            v.ui.npy_text = str(p)
+            _tick(ps)
+            _click_button(ps, v, "Load selection")
+            assert not v.errors, v.errors
+            assert np.array_equal(v.shown.selection, want), p.name
+            assert np.array_equal(load_selection(p, load_mesh(obj)), want), p.name
+        # saved in the file's numbering: the CLI reads it back to the same vertices
+        v.ui.npy_text = str(tmp_path / "saved.txt")
+        _tick(ps)
+        _click_button(ps, v, "Save selection")
+        assert np.array_equal(load_selection(tmp_path / "saved.txt", load_mesh(obj)), want)
+    finally:
+        v.close()
+        ps.clear_user_callback()
+        ps.remove_everything()
