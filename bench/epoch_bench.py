@@ -1,7 +1,7 @@
 """CPU epoch time of the full loop at ~18k faces with the offline target guidance.
 
 Splits an epoch into deform, render, loss, backward, step, and times the remesh events (remesh +
-re-factorization + rebuild). Goal (issue 6): ≤ 0.35 s per epoch (8 views, 256²) and a remesh event
+re-factorization + rebuild). Goal: ≤ 0.35 s per epoch (8 views, 256²) and a remesh event
 ≤ 0.15 s; the paper reports 0.2 s and 0.9 s at 18k on a GPU.
 
     python bench/epoch_bench.py [--mesh ../shared/bench/meshes/spot_18k.obj] [--epochs 30] [--threads 2]

@@ -10,14 +10,14 @@ live on Spot (~23k faces), against the same run stepped headless, in one process
 light 64² x 4. ``--idle S`` pauses each viewer run right after it starts and measures the
 viewer's CPU for S seconds while paused (CPU seconds per second, the process's threads, the
 worker's child process included), against a peer measured in the same run: the same scene drawn
-by a plain 30 fps loop (how the viewer drew while idle before it waited on events). Goal
-(issue 18): idle CPU under llvmpipe <= 2% of a core.
+by a plain 30 fps loop (how the viewer drew while idle before it waited on events). Goal:
+idle CPU under llvmpipe <= 2% of a core.
 
 With ``--backend xvfb`` (default) it starts its own Xvfb and uses GLFW (real swaps, llvmpipe);
 ``egl`` renders off-screen (frame times there are not representative). Prints a table.
-Goal (issue 7): median frame <= 50 ms and GUI-run epochs/s >= 80% of headless, for each viewer
+Goals: median frame <= 50 ms and GUI-run epochs/s >= 80% of headless, for each viewer
 worker kind (``ViewerOptions.worker``: the run in a thread, or in a spawned child process).
-Goal (issue 9): publishing the attribute layers costs < 5% of an epoch (measured headless on the
+Publishing the attribute layers costs < 5% of an epoch (measured headless on the
 same run: cheap layers every epoch, the COSTLY ones every ``--costly-every`` epochs; and in the
 viewer run: the worker thread's layer time and the GUI thread's layer refresh time).
 """

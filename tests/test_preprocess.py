@@ -181,7 +181,7 @@ def test_area_weighted_normals_and_mean_edge_length():
 
 # ------------------------------------------------------------------ inflate
 def _reference_inflate(V, F, sel, amount, erode_iters, erode_lambda, smooth_iters, smooth_lambda):
-    """Loop-based reference of research note §4.2."""
+    """Loop-based reference of the initial inflation (docs/method.md, "Preprocessing")."""
     n = len(V)
     nbrs = [set() for _ in range(n)]
     for a, b, c in F:

@@ -1,4 +1,4 @@
-"""Ramp schedule strings (research note §7.3)."""
+"""Ramp schedule strings (the grammar is in radmesh/schedule.py's docstring)."""
 
 import pytest
 

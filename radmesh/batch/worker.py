@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from radmesh.errors import RadmeshError
+from radmesh.run import schema
 
 #: Fields of ``radmesh eval``'s result that the batch table and manifest keep.
 METRIC_KEYS = ("clip_score", "vqa_score", "fq_mean", "fq_min", "fq_below_half", "faces", "vertices",
@@ -29,7 +30,7 @@ METRIC_KEYS = ("clip_score", "vqa_score", "fq_mean", "fq_min", "fq_below_half", 
 
 def run_finished(run_dir: str | Path) -> dict | None:
     """The ``summary.json`` of a finished run folder (all epochs done), else None."""
-    p = Path(run_dir) / "summary.json"
+    p = Path(run_dir) / schema.SUMMARY
     try:
         s = json.loads(p.read_text())
     except (OSError, ValueError):
@@ -42,7 +43,7 @@ def run_finished(run_dir: str | Path) -> dict | None:
 def has_snapshot(run_dir: str | Path) -> bool:
     """True when ``run_dir`` holds a snapshot (or a checkpoint) a run can resume from."""
     d = Path(run_dir)
-    return (d / "checkpoint.npz").exists() or any((d / "snapshots").glob("rmsh*-epoch*.npz"))
+    return (d / schema.CHECKPOINT).exists() or bool(schema.snapshot_files(d))
 
 
 @dataclass
