@@ -156,6 +156,20 @@ def _fnormal(P, x, y, z):
 
 
 @njit(nogil=True, cache=True)
+def _flip_folds(P, a, b, c, d):
+    """True when flipping edge (a, b), shared by faces (a, b, c) and (b, a, d), into (c, d) would turn
+    a new face (a, d, c) or (d, b, c) against the summed normal of the old pair."""
+    n0x, n0y, n0z = _fnormal(P, a, b, c)
+    n1x, n1y, n1z = _fnormal(P, b, a, d)
+    sx = n0x + n1x
+    sy = n0y + n1y
+    sz = n0z + n1z
+    m0x, m0y, m0z = _fnormal(P, a, d, c)
+    m1x, m1y, m1z = _fnormal(P, d, b, c)
+    return m0x * sx + m0y * sy + m0z * sz <= 0.0 or m1x * sx + m1y * sy + m1z * sz <= 0.0
+
+
+@njit(nogil=True, cache=True)
 def _d2(P, a, b):
     dx = P[a, 0] - P[b, 0]
     dy = P[a, 1] - P[b, 1]
@@ -1071,14 +1085,7 @@ def _best_flip(w, f, q_f):
         if c == d or not sel[d] or val[a] <= 3 or val[b] <= 3:
             continue
         qold = min(q_f, _quality(P, b, a, d))
-        n0x, n0y, n0z = _fnormal(P, a, b, c)
-        n1x, n1y, n1z = _fnormal(P, b, a, d)
-        sx = n0x + n1x
-        sy = n0y + n1y
-        sz = n0z + n1z
-        m0x, m0y, m0z = _fnormal(P, a, d, c)
-        m1x, m1y, m1z = _fnormal(P, d, b, c)
-        if m0x * sx + m0y * sy + m0z * sz <= 0.0 or m1x * sx + m1y * sy + m1z * sz <= 0.0:
+        if _flip_folds(P, a, b, c, d):
             continue
         qnew = min(_quality(P, a, d, c), _quality(P, d, b, c))
         if qnew > qold and qnew > best_q and not _edge_exists(c, d, F, opp, w.vhe, w.buf):
@@ -1310,14 +1317,7 @@ def refine_long_edges(w, hi):
                 z = F[t // 3, (t % 3 + 2) % 3]
                 if y < first or z < first or val[x] <= 3 or val[m] <= 3:
                     continue
-                n0x, n0y, n0z = _fnormal(P, m, x, y)
-                n1x, n1y, n1z = _fnormal(P, x, m, z)
-                sx = n0x + n1x
-                sy = n0y + n1y
-                sz = n0z + n1z
-                m0x, m0y, m0z = _fnormal(P, m, z, y)
-                m1x, m1y, m1z = _fnormal(P, z, x, y)
-                if m0x * sx + m0y * sy + m0z * sz <= 0.0 or m1x * sx + m1y * sy + m1z * sz <= 0.0:
+                if _flip_folds(P, m, x, y, z):
                     continue
                 if _edge_exists(y, z, F, opp, vhe, w.buf2):
                     continue
