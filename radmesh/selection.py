@@ -39,6 +39,10 @@ import scipy.sparse as sp
 from radmesh.errors import SelectionError
 from radmesh.mesh._arrays import as_faces
 from radmesh.mesh.edges import edges
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["load_selection", "save_selection", "selection_mask", "grow_selection",
            "erode_selection", "boundary_vertices"]
@@ -372,7 +376,7 @@ def save_selection(path: str | os.PathLike[str], mask: Any, mesh: Any = None) ->
 # Morphology
 # --------------------------------------------------------------------------------------------
 
-def grow_selection(F, mask, rings: int) -> np.ndarray:
+def grow_selection(F: ArrayLike, mask: ArrayLike, rings: int) -> np.ndarray:
     """Dilate a selection by ``rings`` edge rings.
 
     Parameters
@@ -397,7 +401,7 @@ def grow_selection(F, mask, rings: int) -> np.ndarray:
     return out
 
 
-def erode_selection(F, mask, iters: int, lam: float = 0.5, threshold: float = 0.99) -> np.ndarray:
+def erode_selection(F: ArrayLike, mask: ArrayLike, iters: int, lam: float = 0.5, threshold: float = 0.99) -> np.ndarray:
     """The official selection erosion (docs/method.md, "Preprocessing"): smooth the 0/1 mask σ with ``iters``
     rounds of σ ← σ + lam·L_u σ (uniform Laplacian) and keep σ > ``threshold``.
 
@@ -426,7 +430,7 @@ def erode_selection(F, mask, iters: int, lam: float = 0.5, threshold: float = 0.
     return (sigma > threshold) & m
 
 
-def boundary_vertices(F, mask) -> np.ndarray:
+def boundary_vertices(F: ArrayLike, mask: ArrayLike) -> np.ndarray:
     """Selected vertices that share an edge with an unselected vertex (the selection's inner
     border).
 

@@ -5,9 +5,13 @@ from __future__ import annotations
 from radmesh.errors import MeshError
 from radmesh.mesh._arrays import as_faces, format_indices
 from radmesh.mesh._topology import analyze_topology
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def check_manifold(F, n_vertices: int | None = None, *, oriented: bool = True) -> None:
+def check_manifold(F: ArrayLike, n_vertices: int | None = None, *, oriented: bool = True) -> None:
     """Check that a triangle mesh is edge- and vertex-manifold (and, by default, consistently
     oriented). Returns None if it is; raises MeshError naming the offending elements otherwise.
 

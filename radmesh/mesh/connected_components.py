@@ -7,9 +7,13 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components as _cc
 
 from radmesh.mesh._arrays import as_faces
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def connected_components(F, n_vertices: int | None = None) -> tuple[int, np.ndarray]:
+def connected_components(F: ArrayLike, n_vertices: int | None = None) -> tuple[int, np.ndarray]:
     """Connected components of the vertex graph (two vertices are connected if they share a face).
     Vertices referenced by no face form singleton components. Labels are numbered in order of
     each component's lowest vertex index, so vertex 0 is always in component 0.

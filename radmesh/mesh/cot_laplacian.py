@@ -6,9 +6,13 @@ import igl
 import scipy.sparse as sp
 
 from radmesh.mesh._arrays import as_faces, as_vertices
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def cot_laplacian(V, F) -> sp.csr_matrix:
+def cot_laplacian(V: ArrayLike, F: ArrayLike) -> sp.csr_matrix:
     """The cotangent Laplacian in libigl's convention: L_ij = ½(cot α_ij + cot β_ij) for an edge ij,
     L_ii = −Σ_j L_ij. It is symmetric and negative semi-definite, and its rows sum to zero.
     (The deformer's solver matrix is −2·L: full cot weights, positive semi-definite.)

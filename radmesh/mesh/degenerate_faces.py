@@ -5,9 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from radmesh.mesh._arrays import as_faces, as_vertices
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def degenerate_faces(V, F, *, rel_tol: float = 1e-12) -> np.ndarray:
+def degenerate_faces(V: ArrayLike, F: ArrayLike, *, rel_tol: float = 1e-12) -> np.ndarray:
     """Indices of degenerate triangles: a repeated vertex index, or an area below
     ``rel_tol · d²`` where d is the bounding-box diagonal.
 

@@ -5,9 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from radmesh.mesh._arrays import as_faces
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def edges(F, *, return_face_count: bool = False):
+def edges(F: ArrayLike, *, return_face_count: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Unique undirected edges, each as (i, j) with i < j, sorted lexicographically.
 
     Parameters

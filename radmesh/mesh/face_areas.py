@@ -6,9 +6,13 @@ import numpy as np
 import torch
 
 from radmesh.mesh._arrays import as_faces, as_vertices, is_tensor
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def face_areas(V, F):
+def face_areas(V: ArrayLike, F: ArrayLike) -> np.ndarray | torch.Tensor:
     """Area of every triangle.
 
     Parameters

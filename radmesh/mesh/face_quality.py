@@ -6,9 +6,13 @@ import numpy as np
 import torch
 
 from radmesh.mesh._arrays import as_faces, as_vertices, is_tensor
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def face_quality(V, F):
+def face_quality(V: ArrayLike, F: ArrayLike) -> np.ndarray | torch.Tensor:
     """Triangle quality FQ = 4·√3·A / (ℓ1² + ℓ2² + ℓ3²), in [0, 1]: 1 for an equilateral triangle,
     0 for a degenerate one (a triangle with all-zero edges also scores 0).
 

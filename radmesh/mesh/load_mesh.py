@@ -115,7 +115,7 @@ def _ply_attributes(tm) -> dict[str, np.ndarray]:
     return out
 
 
-def load_mesh(path, *, check: bool = True) -> Mesh:
+def load_mesh(path: str | os.PathLike[str], *, check: bool = True) -> Mesh:
     """Load a triangle mesh through trimesh, keeping corner UVs and per-vertex attributes.
 
     Vertices with identical coordinates (duplicates in the file, or OBJ UV seams, which trimesh

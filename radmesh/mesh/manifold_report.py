@@ -10,9 +10,13 @@ from radmesh.mesh._arrays import as_faces, as_vertices
 from radmesh.mesh._topology import analyze_topology
 from radmesh.mesh.connected_components import connected_components
 from radmesh.mesh.degenerate_faces import degenerate_faces
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def manifold_report(V, F) -> dict:
+def manifold_report(V: ArrayLike, F: ArrayLike) -> dict:
     """A JSON-ready summary of a triangle mesh's topology.
 
     Parameters

@@ -9,6 +9,10 @@ import numpy as np
 
 from radmesh.errors import MeshError
 from radmesh.mesh._arrays import as_faces, as_vertices
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
 @dataclass
@@ -127,7 +131,7 @@ class Mesh:
                     None if self.input_vertex_index is None else self.input_vertex_index.copy(),
                     self.texture_path)
 
-    def with_vertices(self, vertices) -> "Mesh":
+    def with_vertices(self, vertices: ArrayLike) -> "Mesh":
         """The same mesh (faces, UVs, attributes shared by copy) with new vertex positions."""
         m = self.copy()
         V = as_vertices(vertices, "vertices")

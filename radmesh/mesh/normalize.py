@@ -9,6 +9,10 @@ import torch
 
 from radmesh.errors import MeshError
 from radmesh.mesh._arrays import as_vertices, is_tensor
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
 @dataclass(frozen=True)
@@ -24,14 +28,14 @@ class Normalization:
     center: np.ndarray
     scale: float
 
-    def apply(self, V):
+    def apply(self, V: ArrayLike) -> np.ndarray | torch.Tensor:
         """Map user-unit positions (n,3) (numpy or tensor) to normalized ones."""
         if is_tensor(V):
             c = torch.as_tensor(self.center, dtype=V.dtype, device=V.device)
             return (V - c) * self.scale
         return (np.asarray(V, dtype=np.float64) - self.center) * self.scale
 
-    def inverse(self, V):
+    def inverse(self, V: ArrayLike) -> np.ndarray | torch.Tensor:
         """Map normalized positions (n,3) (numpy or tensor) back to the user's units."""
         if is_tensor(V):
             c = torch.as_tensor(self.center, dtype=V.dtype, device=V.device)
@@ -56,7 +60,7 @@ class Normalization:
         return cls(center=center, scale=scale)
 
 
-def normalize(V) -> tuple[np.ndarray, Normalization]:
+def normalize(V: ArrayLike) -> tuple[np.ndarray, Normalization]:
     """Centre the axis-aligned bounding box at the origin and scale its largest extent to 2.
 
     Parameters

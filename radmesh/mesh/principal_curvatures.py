@@ -10,9 +10,13 @@ from radmesh.mesh.cot_laplacian import cot_laplacian
 from radmesh.mesh.edges import edges
 from radmesh.mesh.vertex_normals import vertex_normals
 from radmesh.mesh.voronoi_areas import voronoi_areas
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def principal_curvatures(V, F) -> np.ndarray:
+def principal_curvatures(V: ArrayLike, F: ArrayLike) -> np.ndarray:
     """Per-vertex principal curvatures κ₁ >= κ₂ (Meyer et al. 2003 discrete operators).
 
     The mean curvature is H = −½·nᵢ·(M⁻¹LV)ᵢ (L the cotangent Laplacian, M the mixed Voronoi areas,

@@ -6,9 +6,13 @@ import igl
 import numpy as np
 
 from radmesh.mesh._arrays import as_faces, as_vertices
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def voronoi_areas(V, F) -> np.ndarray:
+def voronoi_areas(V: ArrayLike, F: ArrayLike) -> np.ndarray:
     """Mixed Voronoi area of every vertex (Meyer et al.: Voronoi cells for non-obtuse triangles,
     area/2 or area/4 splits for obtuse ones), the diagonal of ``igl.massmatrix(V, F, VORONOI)``.
     They sum to the total surface area. A vertex that no face uses has area 0 (libigl's matrix stops

@@ -9,6 +9,10 @@ import numpy as np
 from radmesh.errors import ConfigError
 from radmesh.preprocess._ops import area_weighted_normals, as_faces, as_selection, as_vertices
 from radmesh.selection import _adjacency, _uniform_smooth, erode_selection
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
 def inflation_amount(volume: float, a: float = 4.3, b: float = 5.2, cap: float = 0.4) -> float:
@@ -36,7 +40,7 @@ def inflation_amount(volume: float, a: float = 4.3, b: float = 5.2, cap: float =
     return float(min(cap, a ** (-b * volume ** (1.0 / 3.0))))
 
 
-def inflate(V, F, selection, amount: float, *, erode_iters: int = 2, erode_lambda: float = 0.5,
+def inflate(V: ArrayLike, F: ArrayLike, selection: ArrayLike | None, amount: float, *, erode_iters: int = 2, erode_lambda: float = 0.5,
             offset_smooth_iters: int = 1, offset_lambda: float = 0.5) -> np.ndarray:
     """Push the inner part of the selection outward along its normals.
 

@@ -9,6 +9,10 @@ from scipy.sparse.csgraph import connected_components
 
 from radmesh.errors import MeshError
 from radmesh.preprocess._ops import as_faces, as_selection, as_vertices
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
 def _signed_volume(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
@@ -42,7 +46,7 @@ def _boundary_loops(halfedges: np.ndarray) -> list[np.ndarray]:
     return loops
 
 
-def selection_volume(V, F, selection=None) -> float:
+def selection_volume(V: ArrayLike, F: ArrayLike, selection: ArrayLike | None=None) -> float:
     """Volume enclosed by the selected surface after closing its holes.
 
     The selected faces are those whose 3 vertices are all selected. They are split into

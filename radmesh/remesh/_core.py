@@ -10,6 +10,10 @@ from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, collapse_short_ed
                                  refine_long_edges, remove_slivers, split_long_edges, tangential_smooth)
 from radmesh.remesh._project import Surface, interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 #: Spare room in the working arrays, in faces of an ideal mesh at the target (they grow if needed).
 _CAPACITY = 1.6
@@ -162,7 +166,7 @@ def _identity_result(V, F, sel, attributes):
                         vertex_origin=np.arange(nV, dtype=np.int64), bary=bary, bary_face=vface)
 
 
-def remesh(vertices, faces, target_length, *, iterations: int = 2, selection=None, attributes=None,
+def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndarray, *, iterations: int = 2, selection: ArrayLike | None=None, attributes: np.ndarray | None=None,
            smooth: bool = True) -> RemeshResult:
     """Isotropic Botsch–Kobbelt remeshing restricted to a vertex selection, carrying attributes.
 

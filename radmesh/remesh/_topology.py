@@ -139,7 +139,7 @@ def _build(F, nV):
     return opp, vhe, val, vb, bad[:nbad]
 
 
-def build_topology(F: np.ndarray, nV: int):
+def build_topology(F: np.ndarray, nV: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Twins and per-vertex data for ``F`` (int64 (F,3)); raise :class:`MeshError` on bad input.
 
     Returns ``(opp (3F,) int64, vhe (V,) int64, val (V,) int64, vb (V,) bool)``. ``vhe[v]`` is -1 for an

@@ -10,9 +10,13 @@ from radmesh.errors import ConfigError
 from radmesh.mesh._arrays import as_faces, as_vertices
 from radmesh.mesh.principal_curvatures import principal_curvatures
 from radmesh.mesh.voronoi_areas import voronoi_areas
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
-def curvature_sizing(V, F, target_length: float, *, selection=None, min_ratio: float = 0.5,
+def curvature_sizing(V: ArrayLike, F: ArrayLike, target_length: float, *, selection: ArrayLike | None=None, min_ratio: float = 0.5,
                      max_ratio: float = 2.0) -> np.ndarray:
     """Per-vertex target edge lengths that follow the surface's curvature.
 
