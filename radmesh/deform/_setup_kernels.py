@@ -35,7 +35,7 @@ def _face_geometry(V, F, d, l2, cr, area):
         area[f] = 0.5 * np.sqrt(cr[f, 0] * cr[f, 0] + cr[f, 1] * cr[f, 1] + cr[f, 2] * cr[f, 2])
 
 
-def face_geometry(V: np.ndarray, F: np.ndarray):
+def face_geometry(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Edge vectors d (m,3,3) (edge k is opposite corner k: d0 = v2−v1, d1 = v0−v2, d2 = v1−v0),
     squared lengths l2 (m,3), the unnormalised normal cr = (v1−v0)×(v2−v0) (m,3) and the area
     (m,), all float64, for V (n,3) float64 and F (m,3) int64."""
@@ -149,7 +149,7 @@ def _fill_free_corners(F, free, fmap, amap, kappa, d, face_act, corner_face, cor
             jf += 1
 
 
-def free_corners(F, free, fmap, amap, kappa, d):
+def free_corners(F: np.ndarray, free: np.ndarray, fmap: np.ndarray, amap: np.ndarray, kappa: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The global-step RHS constants for the corners at free vertices, in face order: per face
     touching a free vertex its active indices ``face_act`` (Fa,3); per free corner its local face
     ``corner_face`` (C,), vector g = κ_ab(v_a − v_b) + κ_ca(v_a − v_c) ``corner_g`` (C,3) and

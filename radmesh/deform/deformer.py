@@ -287,7 +287,7 @@ class Deformer:
                                  always_axis_angle=self._guard, warm_start=self._warm)
         return R, self.scale_clamp(qa[:, 3:])
 
-    def rotations(self, q) -> torch.Tensor:
+    def rotations(self, q: torch.Tensor) -> torch.Tensor:
         """Per-vertex rotations R (V,3,3) (``dtype``); identity where not deformable."""
         q64 = self._check_q(q)
         out = self._eye.expand(self.n_vertices, 3, 3).clone()
@@ -296,7 +296,7 @@ class Deformer:
             out = out.index_copy(0, self._act_idx_t, R)
         return out.to(self.dtype)
 
-    def scales(self, q) -> torch.Tensor:
+    def scales(self, q: torch.Tensor) -> torch.Tensor:
         """Clamped per-axis scales (V,3) (``dtype``); ones where not deformable."""
         q64 = self._check_q(q)
         out = torch.ones(self.n_vertices, 3, dtype=torch.float64, device=self.device)
@@ -304,7 +304,7 @@ class Deformer:
             out = out.index_copy(0, self._act_idx_t, self.scale_clamp(q64[self._act_idx_t, 3:]))
         return out.to(self.dtype)
 
-    def transforms(self, q) -> torch.Tensor:
+    def transforms(self, q: torch.Tensor) -> torch.Tensor:
         """M = diag(s)·R per vertex, (V,3,3) (``dtype``); identity where not deformable."""
         return self.scales(q)[:, :, None] * self.rotations(q)
 

@@ -12,6 +12,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 import torch
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import Any
 
 
 @numba.njit(nogil=True, cache=True)
@@ -46,7 +50,7 @@ class RHSAssemble(torch.autograd.Function):
     """b (n_free,3) = B(ΔM) for ΔM (k+1,3,3) float64 (the last row a zero pad)."""
 
     @staticmethod
-    def forward(ctx, dM, face_act, corner_face, corner_g, corner_row, n_free: int):
+    def forward(ctx: Any, dM: torch.Tensor, face_act: torch.Tensor, corner_face: torch.Tensor, corner_g: torch.Tensor, corner_row: torch.Tensor, n_free: int) -> torch.Tensor:
         ctx.consts = (face_act, corner_face, corner_g, corner_row)
         ctx.n_in = dM.shape[0]
         if dM.device.type == "cpu":
@@ -59,7 +63,7 @@ class RHSAssemble(torch.autograd.Function):
         return torch.zeros(n_free, 3, dtype=dM.dtype, device=dM.device).index_add(0, corner_row, y)
 
     @staticmethod
-    def backward(ctx, gb):
+    def backward(ctx: Any, gb: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         face_act, corner_face, corner_g, corner_row = ctx.consts
         if gb.device.type == "cpu":
             gdM = np.zeros((ctx.n_in, 3, 3))
@@ -151,7 +155,7 @@ class TransformRHS(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, R, s, face_act, corner_face, corner_g, corner_row, n_free: int):
+    def forward(ctx: Any, R: torch.Tensor, s: torch.Tensor, face_act: torch.Tensor, corner_face: torch.Tensor, corner_g: torch.Tensor, corner_row: torch.Tensor, n_free: int) -> torch.Tensor:
         ctx.consts = (face_act, corner_face, corner_g, corner_row)
         ctx.save_for_backward(R, s)
         b = np.zeros((n_free, 3))
@@ -161,7 +165,7 @@ class TransformRHS(torch.autograd.Function):
         return torch.from_numpy(b)
 
     @staticmethod
-    def backward(ctx, gb):
+    def backward(ctx: Any, gb: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         face_act, corner_face, corner_g, corner_row = ctx.consts
         R, s = ctx.saved_tensors
         gR = np.empty((R.shape[0], 3, 3))

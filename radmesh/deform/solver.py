@@ -15,6 +15,10 @@ import scipy.sparse.linalg as spla
 import torch
 
 from radmesh.errors import MeshError
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import Any
 
 SOLVERS = ("auto", "qdldl", "cholespy", "scipy")
 #: ``"auto"`` on CPU uses qdldl up to this many unknowns and cholespy above: qdldl factors about
@@ -206,10 +210,10 @@ class SymmetricSolve(torch.autograd.Function):
     (∂ℓ/∂b = A⁻¹·∂ℓ/∂x). No gradient flows to A."""
 
     @staticmethod
-    def forward(ctx, b: torch.Tensor, solver: SPDSolver) -> torch.Tensor:
+    def forward(ctx: Any, b: torch.Tensor, solver: SPDSolver) -> torch.Tensor:
         ctx.solver = solver
         return solver.solve(b)
 
     @staticmethod
-    def backward(ctx, g: torch.Tensor):
+    def backward(ctx: Any, g: torch.Tensor) -> tuple[torch.Tensor, None]:
         return ctx.solver.solve(g), None

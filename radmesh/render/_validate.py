@@ -7,6 +7,10 @@ import torch
 
 from radmesh.errors import RenderError
 from radmesh.render.topology import TopologyHash, as_int32_numpy
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 
 def check_pos(pos: torch.Tensor, name: str = "pos") -> None:
@@ -26,7 +30,7 @@ def check_pos(pos: torch.Tensor, name: str = "pos") -> None:
                           "the camera matrices")
 
 
-def check_tri(tri, num_vertices: int) -> np.ndarray:
+def check_tri(tri: ArrayLike, num_vertices: int) -> np.ndarray:
     """``tri`` as int32 (F,3) numpy, with every index in [0, num_vertices)."""
     t = as_int32_numpy(tri)
     if t.size and int(t.max()) >= num_vertices:
@@ -44,7 +48,7 @@ def hash_device_tri(topology_hash: TopologyHash, num_vertices: int, device: torc
     return topology_hash.device_triangles(device)
 
 
-def device_tri(tri, num_vertices: int, device: torch.device,
+def device_tri(tri: ArrayLike, num_vertices: int, device: torch.device,
                topology_hash: TopologyHash | None = None) -> torch.Tensor:
     """``tri`` as the contiguous int32 (F,3) tensor on ``device`` that nvdiffrast takes, checked.
 
@@ -70,7 +74,7 @@ def device_tri(tri, num_vertices: int, device: torch.device,
     return torch.as_tensor(check_tri(tri, num_vertices), device=device)
 
 
-def check_resolution(resolution) -> tuple[int, int]:
+def check_resolution(resolution: int | tuple[int, int]) -> tuple[int, int]:
     """(H, W) from an int or a pair; both positive."""
     if isinstance(resolution, (int, np.integer)):
         h = w = int(resolution)

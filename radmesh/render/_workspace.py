@@ -12,11 +12,15 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import DTypeLike
 
 _LOCAL = threading.local()
 
 
-def scratch(name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+def scratch(name: str, shape: tuple[int, ...], dtype: DTypeLike) -> np.ndarray:
     """An uninitialised array of ``shape``/``dtype``, reused across calls on this thread."""
     pool = getattr(_LOCAL, "pool", None)
     if pool is None:
@@ -29,7 +33,7 @@ def scratch(name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
     return arr
 
 
-def scratch_zeros(name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+def scratch_zeros(name: str, shape: tuple[int, ...], dtype: DTypeLike) -> np.ndarray:
     """Like :func:`scratch`, zero-filled."""
     arr = scratch(name, shape, dtype)
     arr.fill(0)
@@ -44,7 +48,7 @@ class _Pool:
         self._lock = threading.Lock()
         self._keep = keep
 
-    def take(self, shape: tuple[int, ...], dtype) -> np.ndarray:
+    def take(self, shape: tuple[int, ...], dtype: DTypeLike) -> np.ndarray:
         key = (tuple(shape), np.dtype(dtype).str)
         with self._lock:
             lst = self._free.get(key)
@@ -75,7 +79,7 @@ class Lease:
     def __init__(self) -> None:
         self._arrays: list[np.ndarray] = []
 
-    def take(self, shape: tuple[int, ...], dtype) -> np.ndarray:
+    def take(self, shape: tuple[int, ...], dtype: DTypeLike) -> np.ndarray:
         arr = _POOL.take(shape, dtype)
         self._arrays.append(arr)
         return arr

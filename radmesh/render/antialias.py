@@ -19,6 +19,12 @@ from radmesh.render import _kernels as K
 from radmesh.render._validate import check_pos, check_rast, check_tri, hash_device_tri
 from radmesh.render.backend import nvdiffrast_module, resolve_backend
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import Any
+
+    from numpy.typing import ArrayLike
 
 
 class AntialiasCPU(torch.autograd.Function):
@@ -26,7 +32,7 @@ class AntialiasCPU(torch.autograd.Function):
     rows flipped to top-down, saving a flip and a permute copy of the image."""
 
     @staticmethod
-    def forward(ctx, color, pos, rast_np, tri_np, opp, boost, flip_chw=False):
+    def forward(ctx: Any, color: torch.Tensor, pos: torch.Tensor, rast_np: np.ndarray, tri_np: np.ndarray, opp: np.ndarray, boost: float, flip_chw: bool=False) -> torch.Tensor:
         c = np.ascontiguousarray(color.detach().numpy(), dtype=np.float32)
         p = pos.detach().contiguous().numpy()
         B, H, W, C = c.shape
@@ -41,7 +47,7 @@ class AntialiasCPU(torch.autograd.Function):
         return torch.from_numpy(out)
 
     @staticmethod
-    def backward(ctx, grad_out):
+    def backward(ctx: Any, grad_out: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         g = np.ascontiguousarray(grad_out.detach().numpy(), dtype=np.float32)
         grad_color = np.empty(ctx.c.shape, dtype=np.float32)
         grad_pos = np.zeros(ctx.p.shape, dtype=np.float64)
@@ -51,7 +57,7 @@ class AntialiasCPU(torch.autograd.Function):
                 None, None, None, None)
 
 
-def antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri,
+def antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri: ArrayLike,
               topology_hash: TopologyHash | None = None, pos_gradient_boost: float = 1.0, *,
               backend: str = "auto") -> torch.Tensor:
     """Antialias silhouettes of ``color`` and give visibility gradients to ``pos``.

@@ -21,6 +21,11 @@ import warnings
 import torch
 
 from radmesh.errors import RenderError
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from types import ModuleType
+    from typing import Any
 
 BACKENDS = ("auto", "cpu", "nvdiffrast")
 NVDIFFRAST_INSTALL = ("pip install git+https://github.com/NVlabs/nvdiffrast.git "
@@ -100,14 +105,14 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     return "cpu"
 
 
-def nvdiffrast_module():
+def nvdiffrast_module() -> ModuleType:
     """``nvdiffrast.torch`` (only called once :func:`resolve_backend` chose nvdiffrast)."""
     import nvdiffrast.torch as dr
 
     return dr
 
 
-def nvdiffrast_context(device: torch.device):
+def nvdiffrast_context(device: torch.device) -> Any:
     """The cached ``nvdiffrast.torch.RasterizeCudaContext`` of a CUDA device."""
     key = str(device)
     if key not in _CONTEXTS:

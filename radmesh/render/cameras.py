@@ -16,6 +16,10 @@ import numpy as np
 import torch
 
 from radmesh.errors import RenderError
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 NEAR = 0.1
 FAR = 100.0
@@ -50,7 +54,7 @@ class Cameras:
     def device(self) -> torch.device:
         return self.mvp.device
 
-    def to(self, device) -> "Cameras":
+    def to(self, device: torch.device | str) -> "Cameras":
         """A copy with every tensor on ``device``."""
         return Cameras(**{k: getattr(self, k).to(device) for k in self.__dataclass_fields__})
 
@@ -113,8 +117,8 @@ def perspective(fov_deg: np.ndarray, *, near: float = NEAR, far: float = FAR,
     return p
 
 
-def orbit_cameras(elevation, azimuth, distance, fov, *, target=None,
-                  fov_truncation_bug: bool = False, device="cpu") -> Cameras:
+def orbit_cameras(elevation: ArrayLike, azimuth: ArrayLike, distance: ArrayLike, fov: ArrayLike, *, target: ArrayLike | None=None,
+                  fov_truncation_bug: bool = False, device: torch.device | str="cpu") -> Cameras:
     """Cameras at given angles (degrees) and distances looking at ``target`` (default origin).
 
     All of elevation/azimuth/distance/fov broadcast to one length n.
@@ -163,9 +167,9 @@ def _range(name: str, r) -> tuple[float, float]:
     return lo, hi
 
 
-def sample_cameras(n: int, *, elevation=(0.0, 60.0), azimuth=(0.0, 360.0), distance=(2.2, 2.8),
-                   fov=(55.0, 80.0), generator=None, extent: float = 1.0,
-                   fov_truncation_bug: bool = False, device="cpu") -> Cameras:
+def sample_cameras(n: int, *, elevation: tuple[float, float]=(0.0, 60.0), azimuth: tuple[float, float]=(0.0, 360.0), distance: tuple[float, float]=(2.2, 2.8),
+                   fov: tuple[float, float]=(55.0, 80.0), generator: torch.Generator | int | None=None, extent: float = 1.0,
+                   fov_truncation_bug: bool = False, device: torch.device | str="cpu") -> Cameras:
     """The paper's random views: each of the n cameras draws elevation, azimuth, distance and
     fov independently and uniformly from its (min, max) range.
 

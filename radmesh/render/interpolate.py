@@ -8,6 +8,12 @@ from radmesh.errors import RenderError
 from radmesh.render._validate import check_rast, check_tri, device_tri
 from radmesh.render.backend import nvdiffrast_module, resolve_backend
 from radmesh.render.topology import TopologyHash
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from numpy.typing import ArrayLike
 
 
 def interpolate_pixels(attr: torch.Tensor, uv: torch.Tensor, face: torch.Tensor,
@@ -34,8 +40,8 @@ def interpolate_pixels(attr: torch.Tensor, uv: torch.Tensor, face: torch.Tensor,
     return u * g[:, 0] + v * g[:, 1] + (1.0 - u - v) * g[:, 2]
 
 
-def interpolate(attr: torch.Tensor, rast: torch.Tensor, tri, rast_db: torch.Tensor | None = None,
-                diff_attrs=None, *, backend: str = "auto", topology_hash: TopologyHash | None = None):
+def interpolate(attr: torch.Tensor, rast: torch.Tensor, tri: ArrayLike, rast_db: torch.Tensor | None = None,
+                diff_attrs: str | Sequence[int] | None=None, *, backend: str = "auto", topology_hash: TopologyHash | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Interpolate vertex attributes at every covered pixel, nvdiffrast-style.
 
     Args:

@@ -22,7 +22,7 @@ class Lights:
     def __len__(self) -> int:
         return int(self.position.shape[0])
 
-    def to(self, device) -> "Lights":
+    def to(self, device: torch.device | str) -> "Lights":
         return Lights(self.position.to(device), self.power.to(device))
 
 
@@ -32,7 +32,7 @@ def camera_lights(cameras: Cameras, *, power: float = 5.0) -> Lights:
                   torch.full((len(cameras),), float(power), device=cameras.device))
 
 
-def default_lights(cameras: Cameras, *, power: float = 5.0, generator=None) -> Lights:
+def default_lights(cameras: Cameras, *, power: float = 5.0, generator: torch.Generator | int | None=None) -> Lights:
     """One point light per camera: a direction drawn with a cosine-weighted density in the
     hemisphere around the camera direction, placed at the camera distance.
 

@@ -11,6 +11,12 @@ from radmesh.render._workspace import scratch
 from radmesh.render._validate import check_pos, check_resolution, check_tri, device_tri
 from radmesh.render.backend import nvdiffrast_context, nvdiffrast_module, resolve_backend
 from radmesh.render.topology import TopologyHash
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import Any
+
+    from numpy.typing import ArrayLike
 
 
 def visibility_cpu(pos: np.ndarray, tri: np.ndarray, H: int, W: int, *,
@@ -34,7 +40,7 @@ class RasterizeCPU(torch.autograd.Function):
     ``with_db=False`` (used by ``render_views``) skips the pixel derivatives (zeros)."""
 
     @staticmethod
-    def forward(ctx, pos, tri_np, H, W, with_db=True):
+    def forward(ctx: Any, pos: torch.Tensor, tri_np: np.ndarray, H: int, W: int, with_db: bool=True) -> tuple[torch.Tensor, torch.Tensor]:
         p = pos.detach().contiguous().numpy()
         ids = visibility_cpu(p, tri_np, H, W, reuse=True)
         B = p.shape[0]
@@ -50,7 +56,7 @@ class RasterizeCPU(torch.autograd.Function):
         return torch.from_numpy(rast), rast_db_t
 
     @staticmethod
-    def backward(ctx, grad_rast, grad_db):
+    def backward(ctx: Any, grad_rast: torch.Tensor | None, grad_db: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
         (pos,) = ctx.saved_tensors
         grad_pos = np.zeros(tuple(pos.shape), dtype=np.float64)
         if grad_rast is not None and ctx.tri.shape[0]:
@@ -70,8 +76,8 @@ def _empty_rast(pos: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch.
     return rast, pos.new_zeros(B, H, W, 4)
 
 
-def rasterize(pos: torch.Tensor, tri, resolution=(512, 512), *, backend: str = "auto",
-              grad_db: bool = True, topology_hash: TopologyHash | None = None):
+def rasterize(pos: torch.Tensor, tri: ArrayLike, resolution: int | tuple[int, int]=(512, 512), *, backend: str = "auto",
+              grad_db: bool = True, topology_hash: TopologyHash | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Rasterize triangles, nvdiffrast-style.
 
     Args:

@@ -24,7 +24,7 @@ def _kernel(x: torch.Tensor, mode: str) -> torch.Tensor:
 
 
 def resize_matrix(n_in: int, n_out: int, mode: str = "cubic", antialias: bool = True,
-                  dtype=torch.float32, device="cpu") -> torch.Tensor:
+                  dtype: torch.dtype=torch.float32, device: torch.device | str="cpu") -> torch.Tensor:
     """(n_out, n_in) resampling matrix; rows sum to 1 (weights renormalised at the borders)."""
     scale = n_out / n_in
     stretch = 1.0 / scale if (antialias and scale < 1) else 1.0
@@ -38,7 +38,7 @@ def resize_matrix(n_in: int, n_out: int, mode: str = "cubic", antialias: bool = 
     return w.to(dtype=dtype, device=device)
 
 
-def resize_images(images: torch.Tensor, size, mode: str = "cubic",
+def resize_images(images: torch.Tensor, size: int | tuple[int, int], mode: str = "cubic",
                   antialias: bool = True) -> torch.Tensor:
     """Resize (B,C,H,W) images to ``size`` (int or (h, w)), differentiably.
 

@@ -31,6 +31,12 @@ from radmesh.render.interpolate import interpolate, interpolate_pixels
 from radmesh.render.lights import Lights, default_lights
 from radmesh.render.rasterize import RasterizeCPU, rasterize, visibility_cpu
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import Any
+
+    from numpy.typing import ArrayLike
 
 ALBEDO = 0.5
 GRAZING = 0.1  # below this n·v the shading normal bends toward the geometric normal
@@ -61,7 +67,7 @@ class _NormalsCPU(torch.autograd.Function):
     """Numba vertex + face normals (same maths as :func:`vertex_normals`)."""
 
     @staticmethod
-    def forward(ctx, V, tri_np):
+    def forward(ctx: Any, V: torch.Tensor, tri_np: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         Vn = np.ascontiguousarray(V.detach().numpy(), dtype=np.float64)
         vn = np.empty_like(Vn)
         fn = np.empty((tri_np.shape[0], 3))
@@ -72,7 +78,7 @@ class _NormalsCPU(torch.autograd.Function):
         return (torch.from_numpy(vn).to(torch.float32), torch.from_numpy(fn).to(torch.float32))
 
     @staticmethod
-    def backward(ctx, g_vn, g_fn):
+    def backward(ctx: Any, g_vn: torch.Tensor | None, g_fn: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
         Vn, tri_np, vn, fn, vl, fl = ctx.arrs
         gv = np.zeros_like(Vn)
         z = np.zeros
@@ -88,7 +94,7 @@ class _RenderCPU(torch.autograd.Function):
     get a gradient. Returns ``rgb`` (n,3,H,W) and ``alpha`` (n,1,H,W), top row first."""
 
     @staticmethod
-    def forward(ctx, V, tri_np, opp, mvp, campos, lpos, lpow, bg, H, W):
+    def forward(ctx: Any, V: torch.Tensor, tri_np: np.ndarray, opp: np.ndarray, mvp: torch.Tensor, campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch.Tensor]:
         f32 = np.float32
         Vd = np.ascontiguousarray(V.detach().numpy(), dtype=np.float64)
         M = np.ascontiguousarray(mvp.detach().numpy(), dtype=np.float64)
@@ -123,7 +129,7 @@ class _RenderCPU(torch.autograd.Function):
         return torch.from_numpy(rgb), torch.from_numpy(alpha)
 
     @staticmethod
-    def backward(ctx, g_rgb, g_alpha):
+    def backward(ctx: Any, g_rgb: torch.Tensor | None, g_alpha: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
         (Vd, tri_np, sil, M, c, lp, pw, vn, fn, vl, fl, pos, rast, N, P, G, color,
          scr) = ctx.arrs
         B, H, W, _ = rast.shape
@@ -171,7 +177,7 @@ def _unit(x: torch.Tensor) -> torch.Tensor:
     return x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
 
 
-def shade_torch(rast, F, vn, V, fn, campos, lpos, lpow, bg, col=None) -> torch.Tensor:
+def shade_torch(rast: torch.Tensor, F: torch.Tensor, vn: torch.Tensor, V: torch.Tensor, fn: torch.Tensor, campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor, col: torch.Tensor | None=None) -> torch.Tensor:
     """Reference (pure torch autograd) shading + compositing, (B,H,W,4) bottom-up RGBA.
 
     Same maths as the fused numba kernels of :mod:`radmesh.render._shade_kernels`; used for
@@ -190,7 +196,7 @@ def shade_torch(rast, F, vn, V, fn, campos, lpos, lpow, bg, col=None) -> torch.T
     return canvas.index_put((idx,), rgba).reshape(B, H, W, 4)
 
 
-def shade_dense(rast, tri_t, vn, V, fn, campos, lpos, lpow, bg, col=None, *, backend="auto",
+def shade_dense(rast: torch.Tensor, tri_t: torch.Tensor, vn: torch.Tensor, V: torch.Tensor, fn: torch.Tensor, campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor, col: torch.Tensor | None=None, *, backend: str="auto",
                 topology_hash: TopologyHash | None = None) -> torch.Tensor:
     """:func:`shade_torch` evaluated on every pixel and composited with ``torch.where``.
 
@@ -252,7 +258,7 @@ class _ShadeCPU(torch.autograd.Function):
     """Fused numba shading + compositing (see :mod:`radmesh.render._shade_kernels`)."""
 
     @staticmethod
-    def forward(ctx, rast, vn, V, fn, campos, lpos, lpow, bg, tri_np, col):
+    def forward(ctx: Any, rast: torch.Tensor, vn: torch.Tensor, V: torch.Tensor, fn: torch.Tensor, campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor, tri_np: np.ndarray, col: torch.Tensor | None) -> torch.Tensor:
         arrs = [np.ascontiguousarray(x.detach().numpy(), dtype=np.float32)
                 for x in (rast, vn, V, fn, campos, lpos, lpow, bg)]
         r, N, P, G, c, lp, pw, bgn = arrs
@@ -265,7 +271,7 @@ class _ShadeCPU(torch.autograd.Function):
         return torch.from_numpy(out)
 
     @staticmethod
-    def backward(ctx, grad_out):
+    def backward(ctx: Any, grad_out: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         r, tri_np, N, P, G, c, lp, pw = ctx.arrs
         B, H, W, _ = r.shape
         g = np.ascontiguousarray(grad_out.detach().numpy(), dtype=np.float32)
@@ -280,9 +286,9 @@ class _ShadeCPU(torch.autograd.Function):
                 None, None, None, None, None, None)
 
 
-def render_mesh(vertices, faces, cameras: Cameras, lights: Lights | None = None, *,
-                resolution=512, background=1.0, colors=None, backend: str = "auto",
-                topology_hash: TopologyHash | None = None, antialiased: bool = True):
+def render_mesh(vertices: ArrayLike, faces: ArrayLike, cameras: Cameras, lights: Lights | None = None, *,
+                resolution: int | tuple[int, int]=512, background: float | tuple[float, float, float]=1.0, colors: ArrayLike | None=None, backend: str = "auto",
+                topology_hash: TopologyHash | None = None, antialiased: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """Shared implementation of :func:`render_views` and :func:`turntable`.
 
     ``colors``: optional per-vertex albedo (V,3) replacing the gray 0.5. Returns
@@ -404,9 +410,9 @@ def _render_device(V, faces, cameras, lights, H, W, bg, colors, backend, topolog
     return img[:, :3].clamp(0.0, 1.0), img[:, 3:4]
 
 
-def render_views(vertices, faces, cameras: Cameras, lights: Lights | None = None, *,
-                 resolution=512, background=1.0, return_alpha: bool = False,
-                 backend: str = "auto", topology_hash: TopologyHash | None = None):
+def render_views(vertices: ArrayLike, faces: ArrayLike, cameras: Cameras, lights: Lights | None = None, *,
+                 resolution: int | tuple[int, int]=512, background: float | tuple[float, float, float]=1.0, return_alpha: bool = False,
+                 backend: str = "auto", topology_hash: TopologyHash | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """Render a mesh from every camera, differentiably in ``vertices``.
 
     Args:

@@ -16,9 +16,15 @@ import numpy as np
 import torch
 
 from radmesh.errors import RenderError
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import Any
+
+    from numpy.typing import ArrayLike
 
 
-def tri_fingerprint(tri) -> str:
+def tri_fingerprint(tri: ArrayLike) -> str:
     """Content fingerprint of a triangle array (any integer dtype, numpy or torch).
 
     Returns a hex string that changes when any index, the face count or the order changes.
@@ -29,7 +35,7 @@ def tri_fingerprint(tri) -> str:
     return f"3x{t.shape[0]}:{h}"
 
 
-def as_int32_numpy(tri) -> np.ndarray:
+def as_int32_numpy(tri: ArrayLike) -> np.ndarray:
     """``tri`` as a C-contiguous int32 (F,3) numpy array; RenderError on a bad shape/dtype."""
     if isinstance(tri, torch.Tensor):
         if tri.dtype.is_floating_point or tri.dtype == torch.bool:
@@ -75,7 +81,7 @@ class TopologyHash:
     _device: dict = field(default_factory=dict, repr=False)
     _verified: list = field(default_factory=list, repr=False)
 
-    def matches(self, tri) -> bool:
+    def matches(self, tri: ArrayLike) -> bool:
         """Whether ``tri`` (numpy or tensor) holds exactly the triangles of this hash.
 
         The hash's own arrays and device tensors it verified earlier (unchanged since: same object,
@@ -97,7 +103,7 @@ class TopologyHash:
             return ok
         return tri_fingerprint(tri) == self.fingerprint
 
-    def check(self, tri) -> None:
+    def check(self, tri: ArrayLike) -> None:
         """Raise :class:`RenderError` unless this hash was built from exactly ``tri``."""
         if not self.matches(tri):
             fp = "a meta tensor" if isinstance(tri, torch.Tensor) and tri.device.type == "meta" \
@@ -115,7 +121,7 @@ class TopologyHash:
             self._device[key] = torch.as_tensor(np.array(tri, dtype=np.int32), device=device)
         return self._device[key]
 
-    def nvdiffrast_hash(self, tri_cuda: torch.Tensor):
+    def nvdiffrast_hash(self, tri_cuda: torch.Tensor) -> Any:
         """nvdiffrast's own topology hash for the same triangles on ``tri_cuda``'s device."""
         key = str(tri_cuda.device)
         if key not in self._nvdiffrast:
@@ -124,7 +130,7 @@ class TopologyHash:
         return self._nvdiffrast[key]
 
 
-def topology_hash(tri) -> TopologyHash:
+def topology_hash(tri: ArrayLike) -> TopologyHash:
     """Build the silhouette-edge structure of ``tri`` (F,3), any integer numpy array or tensor.
 
     Rebuild it whenever the triangles change (after every remesh); :func:`antialias` checks the
