@@ -19,6 +19,13 @@ import sys
 from pathlib import Path
 
 from radmesh.errors import RadmeshError
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from radmesh.config import RunConfig
+    from radmesh.mesh import Mesh
 
 
 def _run_parser(sub: argparse._SubParsersAction) -> None:
@@ -128,7 +135,7 @@ def _drive(run, quiet: bool) -> int:
     return 0
 
 
-def run_inputs(a: argparse.Namespace):
+def run_inputs(a: argparse.Namespace) -> tuple[Mesh, np.ndarray | None, RunConfig]:
     """The mesh, selection and config of ``radmesh run`` for parsed arguments ``a`` (the fields of
     the ``run`` parser: mesh, select, preset, config, prompt, negative, guidance, target, epochs,
     seed, device, overrides). ``radmesh batch`` builds each job's run with it too.

@@ -9,6 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from radmesh.atomic import atomic_write_text
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import os
 
 COLUMNS = ("name", "CLIP", "VQA", "FQ", "#F")
 
@@ -38,7 +42,7 @@ def _cell(k: str, v) -> str:
     return f"{float(v):.2f}" if k == "CLIP" else (f"{float(v):.3f}" if isinstance(v, float) else str(v))
 
 
-def batch_table(results: list[dict], out_dir) -> dict:
+def batch_table(results: list[dict], out_dir: str | os.PathLike[str]) -> dict:
     """Write ``eval_table.csv`` and ``eval_table.md`` into ``out_dir`` and return
     ``{"csv": path, "md": path, "rows": rows, "markdown": text}``. CSV cells are raw numbers (empty
     when missing); the Markdown table shows CLIP ×100 scores with 2 decimals, VQA and FQ with 3,

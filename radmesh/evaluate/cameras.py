@@ -14,6 +14,10 @@ import numpy as np
 
 from radmesh.errors import ConfigError
 from radmesh.render.cameras import look_at
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 #: The paper's CLIP evaluation views: 4 elevations x 8 azimuths = 32 views.
 CLIP_ELEVATIONS = (15.0, 30.0, 45.0, 60.0)
@@ -54,8 +58,8 @@ def perspective(fov_deg: float, near: float, far: float, aspect: float = 1.0) ->
     return P
 
 
-def orbit_cameras(elevations, azimuths, *, distance: float = 3.0, fov: float = 45.0,
-                  center=(0.0, 0.0, 0.0), grid: bool = True) -> ViewCameras:
+def orbit_cameras(elevations: ArrayLike, azimuths: ArrayLike, *, distance: float = 3.0, fov: float = 45.0,
+                  center: ArrayLike = (0.0, 0.0, 0.0), grid: bool = True) -> ViewCameras:
     """Cameras on a sphere around ``center``.
 
     Parameters: ``elevations``/``azimuths`` in degrees; with ``grid=True`` every elevation is paired

@@ -71,7 +71,7 @@ class ClipScorer:
         return (x - m) / sd
 
     @torch.no_grad()
-    def score(self, images, prompt: str) -> dict:
+    def score(self, images: np.ndarray | torch.Tensor, prompt: str) -> dict:
         """Score views against ``prompt``.
 
         ``images``: ``(n,H,W,3) uint8`` or ``(n,3,H,W)`` float in [0,1]. Returns ``clip_score``
@@ -93,8 +93,9 @@ class ClipScorer:
         return {"clip_score": float(per.mean()), "clip_per_view": per.tolist(), "clip_model": self.name}
 
 
-def clip_views(vertices, faces, *, resolution: int = 224, fov: float = 45.0, renderer: str = "builtin",
-               elevations=CLIP_ELEVATIONS, azimuths=CLIP_AZIMUTHS) -> np.ndarray:
+def clip_views(vertices: np.ndarray, faces: np.ndarray, *, resolution: int = 224, fov: float = 45.0,
+               renderer: str = "builtin", elevations: tuple[float, ...] = CLIP_ELEVATIONS,
+               azimuths: tuple[float, ...] = CLIP_AZIMUTHS) -> np.ndarray:
     """The paper's 32 evaluation views of a mesh: elevations 15/30/45/60° × azimuths 0..315° step 45°,
     white background, gray diffuse shading lit from the camera, distance fit to the bounding sphere.
 

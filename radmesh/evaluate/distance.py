@@ -8,7 +8,8 @@ from scipy.spatial import cKDTree
 from radmesh.errors import MeshError
 
 
-def sample_surface(vertices, faces, n: int, generator: np.random.Generator) -> np.ndarray:
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int,
+                   generator: np.random.Generator) -> np.ndarray:
     """``n`` points uniformly distributed by area on a triangle mesh, ``(n,3) float64``."""
     V = np.asarray(vertices, np.float64)
     F = np.asarray(faces, np.int64)
@@ -22,7 +23,8 @@ def sample_surface(vertices, faces, n: int, generator: np.random.Generator) -> n
     return u[:, None] * V[F[fi, 0]] + v[:, None] * V[F[fi, 1]] + w[:, None] * V[F[fi, 2]]
 
 
-def surface_distance(vertices_a, faces_a, vertices_b, faces_b, *, n: int = 20000, seed: int = 0) -> dict:
+def surface_distance(vertices_a: np.ndarray, faces_a: np.ndarray, vertices_b: np.ndarray, faces_b: np.ndarray,
+                     *, n: int = 20000, seed: int = 0) -> dict:
     """Chamfer and Hausdorff distances between two surfaces, estimated from ``n`` area-uniform samples
     on each (nearest sample on the other surface, via ``scipy.spatial.cKDTree``).
 

@@ -7,7 +7,8 @@ import numpy as np
 from radmesh.mesh import edges
 
 
-def edge_length_metrics(vertices, faces, target_length: float | None = None, *, selection=None) -> dict:
+def edge_length_metrics(vertices: np.ndarray, faces: np.ndarray, target_length: float | None = None, *,
+                        selection: np.ndarray | None = None) -> dict:
     """Edge lengths of the mesh (or of the edges with both ends selected, if ``selection (V,) bool``).
 
     Returns ``edge_mean``, ``edge_std``, ``edge_min``, ``edge_max``, ``edge_cv`` (std/mean) and, with a

@@ -7,7 +7,8 @@ import numpy as np
 from radmesh.errors import SelectionError
 
 
-def unselected_drift(reference_vertices, reference_selection, vertices, selection) -> dict:
+def unselected_drift(reference_vertices: np.ndarray, reference_selection: np.ndarray, vertices: np.ndarray,
+                     selection: np.ndarray) -> dict:
     """Drift of the unselected rows between two states of a run.
 
     The unselected vertices (rows where the selection is False), taken in order, must be the same
@@ -35,7 +36,7 @@ def _box_excess(P: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.maximum(lo - P, 0.0) + np.maximum(P - hi, 0.0), axis=1)
 
 
-def selected_area(vertices, faces, selection) -> float:
+def selected_area(vertices: np.ndarray, faces: np.ndarray, selection: np.ndarray) -> float:
     """Total area of the faces whose three vertices are all selected."""
     V = np.asarray(vertices, np.float64)
     F = np.asarray(faces, np.int64)
@@ -46,7 +47,8 @@ def selected_area(vertices, faces, selection) -> float:
     return float(0.5 * np.linalg.norm(np.cross(V[Fs[:, 1]] - V[Fs[:, 0]], V[Fs[:, 2]] - V[Fs[:, 0]]), axis=1).sum())
 
 
-def growth_metrics(original_vertices, original_faces, original_selection, vertices, faces, selection) -> dict:
+def growth_metrics(original_vertices: np.ndarray, original_faces: np.ndarray, original_selection: np.ndarray,
+                   vertices: np.ndarray, faces: np.ndarray, selection: np.ndarray) -> dict:
     """How the selected region grew relative to the original selection.
 
     Returns ``selected_area_original`` / ``selected_area`` / ``area_ratio`` (faces with all three

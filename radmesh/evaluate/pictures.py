@@ -11,6 +11,10 @@ from radmesh.atomic import atomic_write
 from radmesh.errors import RunError
 from radmesh.evaluate.cameras import framing, orbit_cameras
 from radmesh.evaluate.raster import GRAY, HIGHLIGHT, shade_views, tile
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import os
 
 
 def _save_png(path: str | Path, img: np.ndarray) -> Path:
@@ -29,7 +33,7 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
     return np.asarray(im)
 
 
-def selection_colors(selection, n: int) -> np.ndarray:
+def selection_colors(selection: np.ndarray | None, n: int) -> np.ndarray:
     """``(n,3)`` per-vertex colours: highlight for selected vertices, gray elsewhere."""
     col = np.tile(np.asarray(GRAY), (n, 1))
     if selection is not None:
@@ -37,8 +41,10 @@ def selection_colors(selection, n: int) -> np.ndarray:
     return col
 
 
-def turntable_grid(vertices, faces, path=None, *, n: int = 8, elevation: float = 20.0, resolution: int = 256,
-                   cols: int = 4, colors=None, wireframe: bool = False) -> np.ndarray:
+def turntable_grid(vertices: np.ndarray, faces: np.ndarray, path: str | os.PathLike[str] | None = None, *,
+                   n: int = 8, elevation: float = 20.0, resolution: int = 256, cols: int = 4,
+                   colors: np.ndarray | tuple[float, float, float] | None = None,
+                   wireframe: bool = False) -> np.ndarray:
     """``n`` views at one elevation, azimuths evenly spaced, tiled ``cols`` wide. Returns
     ``(h,w,3) uint8`` and writes ``path`` when given."""
     c, d = framing(vertices)
@@ -49,7 +55,10 @@ def turntable_grid(vertices, faces, path=None, *, n: int = 8, elevation: float =
     return grid
 
 
-def before_after(before, after, path=None, *, azimuths=(0.0, 120.0, 240.0), elevation: float = 25.0,
+def before_after(before: tuple[np.ndarray, np.ndarray, np.ndarray | None],
+                 after: tuple[np.ndarray, np.ndarray, np.ndarray | None],
+                 path: str | os.PathLike[str] | None = None, *,
+                 azimuths: tuple[float, ...] = (0.0, 120.0, 240.0), elevation: float = 25.0,
                  resolution: int = 256) -> np.ndarray:
     """Two rows (before, after) of views from the same cameras, selection highlighted in orange.
 
@@ -69,8 +78,9 @@ def before_after(before, after, path=None, *, azimuths=(0.0, 120.0, 240.0), elev
     return grid
 
 
-def evolution_strip(states, path=None, *, azimuth: float = 45.0, elevation: float = 20.0, resolution: int = 192,
-                    max_frames: int = 12) -> np.ndarray:
+def evolution_strip(states: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]],
+                    path: str | os.PathLike[str] | None = None, *, azimuth: float = 45.0,
+                    elevation: float = 20.0, resolution: int = 192, max_frames: int = 12) -> np.ndarray:
     """One fixed view per state, left to right. ``states``: list of ``(label, vertices, faces,
     selection_or_None)``; at most ``max_frames`` evenly chosen (always first and last)."""
     if not states:
@@ -93,8 +103,9 @@ def evolution_strip(states, path=None, *, azimuth: float = 45.0, elevation: floa
 ABLATION_HEADER = 28
 
 
-def ablation_sheet(runs, path=None, *, n: int = 4, elevation: float = 20.0, resolution: int = 192,
-                   pad: int = 4) -> np.ndarray:
+def ablation_sheet(runs: list[tuple[str, np.ndarray, np.ndarray, float | None, int]],
+                   path: str | os.PathLike[str] | None = None, *, n: int = 4, elevation: float = 20.0,
+                   resolution: int = 192, pad: int = 4) -> np.ndarray:
     """Side-by-side turntables of runs that differ only by ablation, the layout of the paper's
     ablation figures: one column per run, ``n`` views (azimuths evenly spaced) down each column,
     under a white header with the run's name, FQ and #F.
@@ -140,7 +151,7 @@ def ablation_sheet(runs, path=None, *, n: int = 4, elevation: float = 20.0, reso
     return sheet
 
 
-def plot_log(log: dict[str, np.ndarray], path) -> Path:
+def plot_log(log: dict[str, np.ndarray], path: str | os.PathLike[str]) -> Path:
     """Loss (total and per term) and face count against epoch from ``log.csv`` columns; remesh epochs
     marked. Writes a PNG (matplotlib, Agg backend) and returns its path."""
     import matplotlib

@@ -23,7 +23,8 @@ def face_quality_values(vertices: Any, faces: Any) -> np.ndarray:
     return np.asarray(face_quality(V, F), np.float64)
 
 
-def face_quality_stats(vertices, faces, *, bins: int = 10, mask=None) -> dict:
+def face_quality_stats(vertices: np.ndarray, faces: np.ndarray, *, bins: int = 10,
+                       mask: np.ndarray | None = None) -> dict:
     """FQ summary: ``fq_mean``, ``fq_min``, ``fq_median``, ``fq_below_half`` (fraction of faces with
     FQ < 0.5), ``fq_histogram`` (``bins`` counts over equal-width bins of [0,1]; the last bin is
     closed) and ``fq_bin_edges``. ``mask (F,) bool`` restricts to some faces.

@@ -65,9 +65,10 @@ def _raster(px, py, pz, faces, vcol, edge_px, img, zbuf):  # pragma: no cover - 
                     img[r, c, k] = shade * (w0 * vcol[i0, k] + w1 * vcol[i1, k] + w2 * vcol[i2, k])
 
 
-def shade_views(vertices, faces, cameras: ViewCameras, *, resolution: int | tuple[int, int] = 256,
-                colors=None, background: float = 1.0, wireframe: bool = False,
-                ambient: float = 0.25) -> np.ndarray:
+def shade_views(vertices: np.ndarray, faces: np.ndarray, cameras: ViewCameras, *,
+                resolution: int | tuple[int, int] = 256,
+                colors: np.ndarray | tuple[float, float, float] | None = None, background: float = 1.0,
+                wireframe: bool = False, ambient: float = 0.25) -> np.ndarray:
     """Render ``len(cameras)`` shaded views of a mesh.
 
     Parameters: ``vertices (V,3)``, ``faces (F,3)`` integers; ``colors`` None (gray), an RGB triple,

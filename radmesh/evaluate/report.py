@@ -22,13 +22,17 @@ from radmesh.evaluate.quality import face_quality_stats
 from radmesh.evaluate.rundir import RunRecord, find_target_length, is_run_dir, load_run_dir, read_mesh
 from radmesh.evaluate.topology import topology_metrics
 from radmesh.evaluate.vqa import load_vqa, vqa_views
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import Any
 
 #: Tolerance (relative to the mesh size) under which a drift of the final export, which went through
 #: a float unit conversion, still counts as "unchanged". Snapshot drift is checked bit for bit.
 EXPORT_DRIFT_TOL = 1e-6
 
 
-def jsonable(x):
+def jsonable(x: Any) -> Any:
     """Convert numpy scalars/arrays and non-finite floats (→ None) so ``json.dumps`` accepts ``x``."""
     if isinstance(x, dict):
         return {str(k): jsonable(v) for k, v in x.items()}
@@ -102,7 +106,8 @@ def _final_in_run_frame(rec: RunRecord) -> tuple[np.ndarray, str]:
     return cand[name], name
 
 
-def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=None,
+def evaluate_run(path: str | os.PathLike[str], *, out_dir: str | os.PathLike[str] | None = None,
+                 prompt: str | None = None, clip_model: str | os.PathLike[str] | None = None,
                  clip_scorer: ClipScorer | None = None, vqa: bool = False, pictures: bool = True,
                  samples: int = 20000, seed: int = 0, device: str = "cpu", renderer: str = "builtin") -> dict:
     """Evaluate a run directory; write pictures and ``report.md``/``report.html``/``metrics.json``
@@ -231,7 +236,8 @@ def evaluate_run(path, *, out_dir=None, prompt: str | None = None, clip_model=No
     return jsonable(res)
 
 
-def evaluate_mesh(path, *, out_dir=None, prompt: str | None = None, clip_model=None,
+def evaluate_mesh(path: str | os.PathLike[str], *, out_dir: str | os.PathLike[str] | None = None,
+                  prompt: str | None = None, clip_model: str | os.PathLike[str] | None = None,
                   clip_scorer: ClipScorer | None = None, vqa: bool = False, pictures: bool = True,
                   target_length: float | None = None, device: str = "cpu", renderer: str = "builtin") -> dict:
     """Evaluate a single mesh file (quality, topology, edges, CLIP if a prompt is given). Same keys as
@@ -256,7 +262,7 @@ def evaluate_mesh(path, *, out_dir=None, prompt: str | None = None, clip_model=N
     return jsonable(res)
 
 
-def evaluate(path, **kw) -> dict:
+def evaluate(path: str | os.PathLike[str], **kw: Any) -> dict:
     """Evaluate a run directory or a mesh file (dispatches to :func:`evaluate_run` / :func:`evaluate_mesh`)."""
     p = Path(path)
     if p.is_dir():
@@ -319,7 +325,7 @@ def ablation_labels(configs: list[dict]) -> list[str] | None:
     return [n if n is not None else "full" for n in names]
 
 
-def ablation_sheet_for(results: list[dict], out_dir) -> str | None:
+def ablation_sheet_for(results: list[dict], out_dir: str | os.PathLike[str]) -> str | None:
     """Write ``ablation_sheet.png`` into ``out_dir`` when ``results`` (from :func:`evaluate`) are
     runs that differ only by ablation (:func:`ablation_labels`): their final meshes side by side
     as turntables with FQ and #F (:func:`radmesh.evaluate.pictures.ablation_sheet`). Returns the
@@ -381,7 +387,7 @@ def _summary_rows(res: dict) -> list[tuple[str, str]]:
     return rows
 
 
-def write_report(res: dict, out_dir) -> dict:
+def write_report(res: dict, out_dir: str | os.PathLike[str]) -> dict:
     """Write ``report.md``, ``report.html`` and ``metrics.json`` for one evaluation into ``out_dir``.
     Pictures listed in ``res['files']`` are linked relative to ``out_dir``. Returns the paths."""
     out = Path(out_dir)

@@ -13,6 +13,10 @@ from radmesh.errors import MeshError, RunError
 from radmesh.mesh import Normalization
 from radmesh.run.schema import CHECKSUM_SUFFIX, FINAL_MESHES, SNAPSHOT_DIR, read_npz, snapshot_files
 from radmesh.run.types import Snapshot, load_snapshot
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import Any
 
 _SEL_NAMES = ("selection", "vsel", "selected", "deformed_vsel", "radmesh_selection")
 
@@ -118,7 +122,7 @@ class RunRecord:
     user_vertices: np.ndarray | None = None
     damaged: list[tuple[Path, str]] = field(default_factory=list)
 
-    def guidance_field(self, name: str):
+    def guidance_field(self, name: str) -> Any:
         """``summary[name]``, else the config's ``guidance.<name>`` (an unfinished run has no
         summary), else None."""
         v = self.summary.get(name)

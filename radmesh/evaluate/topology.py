@@ -10,7 +10,7 @@ from radmesh.errors import MeshError
 from radmesh.mesh import edges
 
 
-def unique_edges(faces) -> tuple[np.ndarray, np.ndarray]:
+def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Undirected edges of a triangle mesh: ``(E,2) int64`` sorted pairs and ``(E,)`` face counts
     (:func:`radmesh.mesh.edges`)."""
     return edges(faces, return_face_count=True)
@@ -21,7 +21,7 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return connected_components(g, directed=False)[1]
 
 
-def topology_metrics(vertices, faces) -> dict:
+def topology_metrics(vertices: np.ndarray, faces: np.ndarray) -> dict:
     """Counts and topology of a triangle mesh.
 
     Returns a dict with ``vertices`` (referenced), ``faces``, ``edges``, ``unreferenced_vertices``,

@@ -59,7 +59,7 @@ class VqaScorer:
         return {"vqa_score": float(per.mean()), "vqa_per_view": per.tolist(), "vqa_model": self.name}
 
 
-def vqa_views(vertices, faces, *, resolution: int = VQA_RESOLUTION,
+def vqa_views(vertices: np.ndarray, faces: np.ndarray, *, resolution: int = VQA_RESOLUTION,
               renderer: str = "builtin") -> np.ndarray:
     """The paper's 16 VQA views of a mesh: elevations 30/60° × azimuths 0..315° step 45°, rendered
     like :func:`radmesh.evaluate.clip.clip_views` (same framing, shading and ``renderer`` choice).

@@ -151,7 +151,7 @@ def cfg(eps_cond: torch.Tensor, eps_uncond: torch.Tensor, scale: float) -> torch
     return eps_cond + scale * (eps_cond - eps_uncond)
 
 
-def no_autocast(device: torch.device):
+def no_autocast(device: torch.device) -> contextlib.AbstractContextManager[None]:
     """A context that turns autocast off for ``device`` (a null context on device types that have
     no autocast, such as meta), so the UNets run in the guidance's own dtype."""
     if torch.amp.is_autocast_available(device.type):

@@ -16,6 +16,12 @@ Example
 from __future__ import annotations
 
 import torch
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from diffusers import (IFPipeline, IFSuperResolutionPipeline, StableDiffusionPipeline,
+                           UNet2DConditionModel)
+    from transformers import T5EncoderModel, T5TokenizerFast
 
 _PROMPTS = [
     "a 3d render of a cute chibi cow with two pegasus wings",
@@ -25,7 +31,7 @@ _PROMPTS = [
 ]
 
 
-def make_tiny_tokenizer(vocab_size: int = 120):
+def make_tiny_tokenizer(vocab_size: int = 120) -> T5TokenizerFast:
     """A T5-style fast tokenizer trained offline on a few prompts.
 
     Returns a ``transformers.T5TokenizerFast`` with ``<pad>`` = 0, ``</s>`` = 1, ``<unk>`` = 2 and
@@ -46,7 +52,7 @@ def make_tiny_tokenizer(vocab_size: int = 120):
     return tok
 
 
-def make_tiny_t5(d_model: int = 32, vocab_size: int = 120, seed: int = 0):
+def make_tiny_t5(d_model: int = 32, vocab_size: int = 120, seed: int = 0) -> T5EncoderModel:
     """A 2-layer ``T5EncoderModel`` with hidden size ``d_model``, random weights."""
     from transformers import T5Config, T5EncoderModel
 
@@ -65,7 +71,7 @@ def _if_scheduler(sample_max_value: float):
                          dynamic_thresholding_ratio=0.95, sample_max_value=sample_max_value)
 
 
-def tiny_if_unet(stage: int, *, text_dim: int = 32, width: int = 8, seed: int = 0):
+def tiny_if_unet(stage: int, *, text_dim: int = 32, width: int = 8, seed: int = 0) -> UNet2DConditionModel:
     """A tiny IF-shaped ``UNet2DConditionModel``.
 
     ``stage=1``: 3→6 channels at 64² (ε and learned variance). ``stage=2``: 6→6 channels at 256²
@@ -99,7 +105,8 @@ def tiny_if_unet(stage: int, *, text_dim: int = 32, width: int = 8, seed: int = 
     return unet.eval()
 
 
-def make_tiny_if(*, text_dim: int = 32, width: int = 8, seed: int = 0, stage2: bool = True):
+def make_tiny_if(*, text_dim: int = 32, width: int = 8, seed: int = 0,
+                 stage2: bool = True) -> tuple[IFPipeline, IFSuperResolutionPipeline | None]:
     """Build ``(IFPipeline, IFSuperResolutionPipeline | None)`` from tiny random parts.
 
     Stage I holds the tiny T5 and the offline tokenizer (its genuine ``encode_prompt`` runs);
@@ -125,7 +132,8 @@ def make_tiny_if(*, text_dim: int = 32, width: int = 8, seed: int = 0, stage2: b
     return s1, s2
 
 
-def make_tiny_sd(*, seed: int = 0, width: int = 8, prediction_type: str = "epsilon"):
+def make_tiny_sd(*, seed: int = 0, width: int = 8,
+                 prediction_type: str = "epsilon") -> StableDiffusionPipeline:
     """Build a tiny ``StableDiffusionPipeline`` (CLIP text encoder, 4-channel UNet, KL VAE with 8×
     downsampling), random weights, offline tokenizer. ``prediction_type`` may be "v_prediction"."""
     from diffusers import AutoencoderKL, DDPMScheduler, UNet2DConditionModel
