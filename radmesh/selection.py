@@ -401,7 +401,8 @@ def grow_selection(F: ArrayLike, mask: ArrayLike, rings: int) -> np.ndarray:
     return out
 
 
-def erode_selection(F: ArrayLike, mask: ArrayLike, iters: int, lam: float = 0.5, threshold: float = 0.99) -> np.ndarray:
+def erode_selection(F: ArrayLike, mask: ArrayLike, iters: int, lam: float = 0.5,
+                    threshold: float = 0.99) -> np.ndarray:
     """The official selection erosion (docs/method.md, "Preprocessing"): smooth the 0/1 mask σ with ``iters``
     rounds of σ ← σ + lam·L_u σ (uniform Laplacian) and keep σ > ``threshold``.
 

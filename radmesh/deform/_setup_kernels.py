@@ -149,7 +149,8 @@ def _fill_free_corners(F, free, fmap, amap, kappa, d, face_act, corner_face, cor
             jf += 1
 
 
-def free_corners(F: np.ndarray, free: np.ndarray, fmap: np.ndarray, amap: np.ndarray, kappa: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def free_corners(F: np.ndarray, free: np.ndarray, fmap: np.ndarray, amap: np.ndarray, kappa: np.ndarray,
+                 d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The global-step RHS constants for the corners at free vertices, in face order: per face
     touching a free vertex its active indices ``face_act`` (Fa,3); per free corner its local face
     ``corner_face`` (C,), vector g = κ_ab(v_a − v_b) + κ_ca(v_a − v_c) ``corner_g`` (C,3) and

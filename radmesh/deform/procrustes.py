@@ -284,7 +284,9 @@ def _backward_torch(G, Ut, V, st, c, official: bool):
     return (dS * c[:, :, None]).sum(dim=1)
 
 
-def procrustes_svd(E: torch.Tensor, c: torch.Tensor, t: torch.Tensor, official: bool, V0: torch.Tensor | None=None, use_numba: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def procrustes_svd(E: torch.Tensor, c: torch.Tensor, t: torch.Tensor, official: bool,
+                   V0: torch.Tensor | None = None,
+                   use_numba: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The rotation and its signed SVD factors for S = E + c·tᵀ, without autograd.
 
     Returns tensors ``(R (k,3,3), Ut (k,3,3), V (k,3,3), st (k,3), degenerate (k,) bool)`` with
@@ -310,7 +312,8 @@ class ProcrustesRotation(torch.autograd.Function):
     the caller should substitute the axis–angle rotation. Differentiable in t only."""
 
     @staticmethod
-    def forward(ctx: Any, t: torch.Tensor, E: torch.Tensor, c: torch.Tensor, official: bool, use_numba: bool, V0: torch.Tensor | None=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(ctx: Any, t: torch.Tensor, E: torch.Tensor, c: torch.Tensor, official: bool, use_numba: bool,
+                V0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         R, Ut, Vo, st, deg = procrustes_svd(E, c, t, official, V0, use_numba)
         ctx.save_for_backward(Ut, Vo, st, c)
         ctx.official = bool(official)
@@ -319,7 +322,8 @@ class ProcrustesRotation(torch.autograd.Function):
         return R, deg
 
     @staticmethod
-    def backward(ctx: Any, gR: torch.Tensor | None, _gdeg: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
+    def backward(ctx: Any, gR: torch.Tensor | None,
+                 _gdeg: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
         Ut, Vo, st, c = ctx.saved_tensors
         if gR is None:
             return None, None, None, None, None, None

@@ -50,7 +50,8 @@ class RHSAssemble(torch.autograd.Function):
     """b (n_free,3) = B(ΔM) for ΔM (k+1,3,3) float64 (the last row a zero pad)."""
 
     @staticmethod
-    def forward(ctx: Any, dM: torch.Tensor, face_act: torch.Tensor, corner_face: torch.Tensor, corner_g: torch.Tensor, corner_row: torch.Tensor, n_free: int) -> torch.Tensor:
+    def forward(ctx: Any, dM: torch.Tensor, face_act: torch.Tensor, corner_face: torch.Tensor,
+                corner_g: torch.Tensor, corner_row: torch.Tensor, n_free: int) -> torch.Tensor:
         ctx.consts = (face_act, corner_face, corner_g, corner_row)
         ctx.n_in = dM.shape[0]
         if dM.device.type == "cpu":
@@ -155,7 +156,8 @@ class TransformRHS(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx: Any, R: torch.Tensor, s: torch.Tensor, face_act: torch.Tensor, corner_face: torch.Tensor, corner_g: torch.Tensor, corner_row: torch.Tensor, n_free: int) -> torch.Tensor:
+    def forward(ctx: Any, R: torch.Tensor, s: torch.Tensor, face_act: torch.Tensor, corner_face: torch.Tensor,
+                corner_g: torch.Tensor, corner_row: torch.Tensor, n_free: int) -> torch.Tensor:
         ctx.consts = (face_act, corner_face, corner_g, corner_row)
         ctx.save_for_backward(R, s)
         b = np.zeros((n_free, 3))

@@ -84,8 +84,9 @@ def _ply_bytes(V, F, attrs: dict[str, np.ndarray]) -> bytes:
     return ("\n".join(header) + "\n").encode() + vrec.tobytes() + frec.tobytes()
 
 
-def save_mesh(path: str | os.PathLike[str], mesh_or_V: Mesh | ArrayLike, F: ArrayLike | None=None, *, corner_uvs: np.ndarray | None=None, vertex_attributes: dict[str, np.ndarray] | None=None,
-              texture_path: str | os.PathLike[str] | None=None) -> Path:
+def save_mesh(path: str | os.PathLike[str], mesh_or_V: Mesh | ArrayLike, F: ArrayLike | None = None, *,
+              corner_uvs: np.ndarray | None = None, vertex_attributes: dict[str, np.ndarray] | None = None,
+              texture_path: str | os.PathLike[str] | None = None) -> Path:
     """Write a triangle mesh, choosing the format by suffix. Writes are atomic (temporary file +
     rename). OBJ keeps corner UVs (and a ``map_Kd`` material if a texture is given); PLY (binary)
     keeps per-vertex attributes as vertex properties (a (V,k) attribute ``a`` becomes ``a_0..``;

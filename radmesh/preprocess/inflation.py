@@ -40,8 +40,9 @@ def inflation_amount(volume: float, a: float = 4.3, b: float = 5.2, cap: float =
     return float(min(cap, a ** (-b * volume ** (1.0 / 3.0))))
 
 
-def inflate(V: ArrayLike, F: ArrayLike, selection: ArrayLike | None, amount: float, *, erode_iters: int = 2, erode_lambda: float = 0.5,
-            offset_smooth_iters: int = 1, offset_lambda: float = 0.5) -> np.ndarray:
+def inflate(V: ArrayLike, F: ArrayLike, selection: ArrayLike | None, amount: float, *, erode_iters: int = 2,
+            erode_lambda: float = 0.5, offset_smooth_iters: int = 1,
+            offset_lambda: float = 0.5) -> np.ndarray:
     """Push the inner part of the selection outward along its normals.
 
     1. erode the selection (``erode_iters`` uniform-Laplacian rounds of weight ``erode_lambda``,

@@ -46,7 +46,7 @@ def _boundary_loops(halfedges: np.ndarray) -> list[np.ndarray]:
     return loops
 
 
-def selection_volume(V: ArrayLike, F: ArrayLike, selection: ArrayLike | None=None) -> float:
+def selection_volume(V: ArrayLike, F: ArrayLike, selection: ArrayLike | None = None) -> float:
     """Volume enclosed by the selected surface after closing its holes.
 
     The selected faces are those whose 3 vertices are all selected. They are split into

@@ -166,7 +166,8 @@ def _identity_result(V, F, sel, attributes):
                         vertex_origin=np.arange(nV, dtype=np.int64), bary=bary, bary_face=vface)
 
 
-def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndarray, *, iterations: int = 2, selection: ArrayLike | None=None, attributes: np.ndarray | None=None,
+def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndarray, *, iterations: int = 2,
+           selection: ArrayLike | None = None, attributes: np.ndarray | None = None,
            smooth: bool = True) -> RemeshResult:
     """Isotropic Botsch–Kobbelt remeshing restricted to a vertex selection, carrying attributes.
 

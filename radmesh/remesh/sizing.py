@@ -16,8 +16,8 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 
-def curvature_sizing(V: ArrayLike, F: ArrayLike, target_length: float, *, selection: ArrayLike | None=None, min_ratio: float = 0.5,
-                     max_ratio: float = 2.0) -> np.ndarray:
+def curvature_sizing(V: ArrayLike, F: ArrayLike, target_length: float, *, selection: ArrayLike | None = None,
+                     min_ratio: float = 0.5, max_ratio: float = 2.0) -> np.ndarray:
     """Per-vertex target edge lengths that follow the surface's curvature.
 
     As in Dunyach et al. 2013 (adaptive remeshing for real-time mesh deformation), a vertex with

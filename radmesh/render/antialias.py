@@ -32,7 +32,8 @@ class AntialiasCPU(torch.autograd.Function):
     rows flipped to top-down, saving a flip and a permute copy of the image."""
 
     @staticmethod
-    def forward(ctx: Any, color: torch.Tensor, pos: torch.Tensor, rast_np: np.ndarray, tri_np: np.ndarray, opp: np.ndarray, boost: float, flip_chw: bool=False) -> torch.Tensor:
+    def forward(ctx: Any, color: torch.Tensor, pos: torch.Tensor, rast_np: np.ndarray, tri_np: np.ndarray,
+                opp: np.ndarray, boost: float, flip_chw: bool = False) -> torch.Tensor:
         c = np.ascontiguousarray(color.detach().numpy(), dtype=np.float32)
         p = pos.detach().contiguous().numpy()
         B, H, W, C = c.shape

@@ -117,8 +117,9 @@ def perspective(fov_deg: np.ndarray, *, near: float = NEAR, far: float = FAR,
     return p
 
 
-def orbit_cameras(elevation: ArrayLike, azimuth: ArrayLike, distance: ArrayLike, fov: ArrayLike, *, target: ArrayLike | None=None,
-                  fov_truncation_bug: bool = False, device: torch.device | str="cpu") -> Cameras:
+def orbit_cameras(elevation: ArrayLike, azimuth: ArrayLike, distance: ArrayLike, fov: ArrayLike, *,
+                  target: ArrayLike | None = None, fov_truncation_bug: bool = False,
+                  device: torch.device | str = "cpu") -> Cameras:
     """Cameras at given angles (degrees) and distances looking at ``target`` (default origin).
 
     All of elevation/azimuth/distance/fov broadcast to one length n.
@@ -167,9 +168,11 @@ def _range(name: str, r) -> tuple[float, float]:
     return lo, hi
 
 
-def sample_cameras(n: int, *, elevation: tuple[float, float]=(0.0, 60.0), azimuth: tuple[float, float]=(0.0, 360.0), distance: tuple[float, float]=(2.2, 2.8),
-                   fov: tuple[float, float]=(55.0, 80.0), generator: torch.Generator | int | None=None, extent: float = 1.0,
-                   fov_truncation_bug: bool = False, device: torch.device | str="cpu") -> Cameras:
+def sample_cameras(n: int, *, elevation: tuple[float, float] = (0.0, 60.0),
+                   azimuth: tuple[float, float] = (0.0, 360.0), distance: tuple[float, float] = (2.2, 2.8),
+                   fov: tuple[float, float] = (55.0, 80.0), generator: torch.Generator | int | None = None,
+                   extent: float = 1.0, fov_truncation_bug: bool = False,
+                   device: torch.device | str = "cpu") -> Cameras:
     """The paper's random views: each of the n cameras draws elevation, azimuth, distance and
     fov independently and uniformly from its (min, max) range.
 

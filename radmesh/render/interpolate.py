@@ -41,7 +41,8 @@ def interpolate_pixels(attr: torch.Tensor, uv: torch.Tensor, face: torch.Tensor,
 
 
 def interpolate(attr: torch.Tensor, rast: torch.Tensor, tri: ArrayLike, rast_db: torch.Tensor | None = None,
-                diff_attrs: str | Sequence[int] | None=None, *, backend: str = "auto", topology_hash: TopologyHash | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                diff_attrs: str | Sequence[int] | None = None, *, backend: str = "auto",
+                topology_hash: TopologyHash | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Interpolate vertex attributes at every covered pixel, nvdiffrast-style.
 
     Args:

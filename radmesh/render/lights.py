@@ -32,7 +32,8 @@ def camera_lights(cameras: Cameras, *, power: float = 5.0) -> Lights:
                   torch.full((len(cameras),), float(power), device=cameras.device))
 
 
-def default_lights(cameras: Cameras, *, power: float = 5.0, generator: torch.Generator | int | None=None) -> Lights:
+def default_lights(cameras: Cameras, *, power: float = 5.0,
+                   generator: torch.Generator | int | None = None) -> Lights:
     """One point light per camera: a direction drawn with a cosine-weighted density in the
     hemisphere around the camera direction, placed at the camera distance.
 

@@ -40,7 +40,8 @@ class RasterizeCPU(torch.autograd.Function):
     ``with_db=False`` (used by ``render_views``) skips the pixel derivatives (zeros)."""
 
     @staticmethod
-    def forward(ctx: Any, pos: torch.Tensor, tri_np: np.ndarray, H: int, W: int, with_db: bool=True) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(ctx: Any, pos: torch.Tensor, tri_np: np.ndarray, H: int, W: int,
+                with_db: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         p = pos.detach().contiguous().numpy()
         ids = visibility_cpu(p, tri_np, H, W, reuse=True)
         B = p.shape[0]
@@ -56,7 +57,8 @@ class RasterizeCPU(torch.autograd.Function):
         return torch.from_numpy(rast), rast_db_t
 
     @staticmethod
-    def backward(ctx: Any, grad_rast: torch.Tensor | None, grad_db: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
+    def backward(ctx: Any, grad_rast: torch.Tensor | None,
+                 grad_db: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
         (pos,) = ctx.saved_tensors
         grad_pos = np.zeros(tuple(pos.shape), dtype=np.float64)
         if grad_rast is not None and ctx.tri.shape[0]:
@@ -76,8 +78,9 @@ def _empty_rast(pos: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch.
     return rast, pos.new_zeros(B, H, W, 4)
 
 
-def rasterize(pos: torch.Tensor, tri: ArrayLike, resolution: int | tuple[int, int]=(512, 512), *, backend: str = "auto",
-              grad_db: bool = True, topology_hash: TopologyHash | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def rasterize(pos: torch.Tensor, tri: ArrayLike, resolution: int | tuple[int, int] = (512, 512), *,
+              backend: str = "auto", grad_db: bool = True,
+              topology_hash: TopologyHash | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Rasterize triangles, nvdiffrast-style.
 
     Args:

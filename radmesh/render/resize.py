@@ -24,7 +24,7 @@ def _kernel(x: torch.Tensor, mode: str) -> torch.Tensor:
 
 
 def resize_matrix(n_in: int, n_out: int, mode: str = "cubic", antialias: bool = True,
-                  dtype: torch.dtype=torch.float32, device: torch.device | str="cpu") -> torch.Tensor:
+                  dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> torch.Tensor:
     """(n_out, n_in) resampling matrix; rows sum to 1 (weights renormalised at the borders)."""
     scale = n_out / n_in
     stretch = 1.0 / scale if (antialias and scale < 1) else 1.0

@@ -78,7 +78,8 @@ class _NormalsCPU(torch.autograd.Function):
         return (torch.from_numpy(vn).to(torch.float32), torch.from_numpy(fn).to(torch.float32))
 
     @staticmethod
-    def backward(ctx: Any, g_vn: torch.Tensor | None, g_fn: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
+    def backward(ctx: Any, g_vn: torch.Tensor | None,
+                 g_fn: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
         Vn, tri_np, vn, fn, vl, fl = ctx.arrs
         gv = np.zeros_like(Vn)
         z = np.zeros
@@ -94,7 +95,9 @@ class _RenderCPU(torch.autograd.Function):
     get a gradient. Returns ``rgb`` (n,3,H,W) and ``alpha`` (n,1,H,W), top row first."""
 
     @staticmethod
-    def forward(ctx: Any, V: torch.Tensor, tri_np: np.ndarray, opp: np.ndarray, mvp: torch.Tensor, campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor, H: int, W: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(ctx: Any, V: torch.Tensor, tri_np: np.ndarray, opp: np.ndarray, mvp: torch.Tensor,
+                campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor, H: int,
+                W: int) -> tuple[torch.Tensor, torch.Tensor]:
         f32 = np.float32
         Vd = np.ascontiguousarray(V.detach().numpy(), dtype=np.float64)
         M = np.ascontiguousarray(mvp.detach().numpy(), dtype=np.float64)
@@ -129,7 +132,8 @@ class _RenderCPU(torch.autograd.Function):
         return torch.from_numpy(rgb), torch.from_numpy(alpha)
 
     @staticmethod
-    def backward(ctx: Any, g_rgb: torch.Tensor | None, g_alpha: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
+    def backward(ctx: Any, g_rgb: torch.Tensor | None,
+                 g_alpha: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
         (Vd, tri_np, sil, M, c, lp, pw, vn, fn, vl, fl, pos, rast, N, P, G, color,
          scr) = ctx.arrs
         B, H, W, _ = rast.shape
@@ -177,7 +181,9 @@ def _unit(x: torch.Tensor) -> torch.Tensor:
     return x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
 
 
-def shade_torch(rast: torch.Tensor, F: torch.Tensor, vn: torch.Tensor, V: torch.Tensor, fn: torch.Tensor, campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor, col: torch.Tensor | None=None) -> torch.Tensor:
+def shade_torch(rast: torch.Tensor, F: torch.Tensor, vn: torch.Tensor, V: torch.Tensor, fn: torch.Tensor,
+                campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor,
+                col: torch.Tensor | None = None) -> torch.Tensor:
     """Reference (pure torch autograd) shading + compositing, (B,H,W,4) bottom-up RGBA.
 
     Same maths as the fused numba kernels of :mod:`radmesh.render._shade_kernels`; used for
@@ -196,7 +202,9 @@ def shade_torch(rast: torch.Tensor, F: torch.Tensor, vn: torch.Tensor, V: torch.
     return canvas.index_put((idx,), rgba).reshape(B, H, W, 4)
 
 
-def shade_dense(rast: torch.Tensor, tri_t: torch.Tensor, vn: torch.Tensor, V: torch.Tensor, fn: torch.Tensor, campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor, col: torch.Tensor | None=None, *, backend: str="auto",
+def shade_dense(rast: torch.Tensor, tri_t: torch.Tensor, vn: torch.Tensor, V: torch.Tensor, fn: torch.Tensor,
+                campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor,
+                col: torch.Tensor | None = None, *, backend: str = "auto",
                 topology_hash: TopologyHash | None = None) -> torch.Tensor:
     """:func:`shade_torch` evaluated on every pixel and composited with ``torch.where``.
 
@@ -258,7 +266,9 @@ class _ShadeCPU(torch.autograd.Function):
     """Fused numba shading + compositing (see :mod:`radmesh.render._shade_kernels`)."""
 
     @staticmethod
-    def forward(ctx: Any, rast: torch.Tensor, vn: torch.Tensor, V: torch.Tensor, fn: torch.Tensor, campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor, tri_np: np.ndarray, col: torch.Tensor | None) -> torch.Tensor:
+    def forward(ctx: Any, rast: torch.Tensor, vn: torch.Tensor, V: torch.Tensor, fn: torch.Tensor,
+                campos: torch.Tensor, lpos: torch.Tensor, lpow: torch.Tensor, bg: torch.Tensor,
+                tri_np: np.ndarray, col: torch.Tensor | None) -> torch.Tensor:
         arrs = [np.ascontiguousarray(x.detach().numpy(), dtype=np.float32)
                 for x in (rast, vn, V, fn, campos, lpos, lpow, bg)]
         r, N, P, G, c, lp, pw, bgn = arrs
@@ -287,8 +297,10 @@ class _ShadeCPU(torch.autograd.Function):
 
 
 def render_mesh(vertices: ArrayLike, faces: ArrayLike, cameras: Cameras, lights: Lights | None = None, *,
-                resolution: int | tuple[int, int]=512, background: float | tuple[float, float, float]=1.0, colors: ArrayLike | None=None, backend: str = "auto",
-                topology_hash: TopologyHash | None = None, antialiased: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+                resolution: int | tuple[int, int] = 512, background: float | tuple[float, float, float] = 1.0,
+                colors: ArrayLike | None = None, backend: str = "auto",
+                topology_hash: TopologyHash | None = None,
+                antialiased: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """Shared implementation of :func:`render_views` and :func:`turntable`.
 
     ``colors``: optional per-vertex albedo (V,3) replacing the gray 0.5. Returns
@@ -411,8 +423,10 @@ def _render_device(V, faces, cameras, lights, H, W, bg, colors, backend, topolog
 
 
 def render_views(vertices: ArrayLike, faces: ArrayLike, cameras: Cameras, lights: Lights | None = None, *,
-                 resolution: int | tuple[int, int]=512, background: float | tuple[float, float, float]=1.0, return_alpha: bool = False,
-                 backend: str = "auto", topology_hash: TopologyHash | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+                 resolution: int | tuple[int, int] = 512,
+                 background: float | tuple[float, float, float] = 1.0, return_alpha: bool = False,
+                 backend: str = "auto",
+                 topology_hash: TopologyHash | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """Render a mesh from every camera, differentiably in ``vertices``.
 
     Args:

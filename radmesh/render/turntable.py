@@ -20,10 +20,11 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 
-def turntable(vertices: ArrayLike, faces: ArrayLike, path: str | os.PathLike[str] | None=None, *, n: int = 8, elevation: float = 20.0,
-              resolution: int = 256, colors: ArrayLike | None=None, columns: int | None = None,
-              distance: float | None = None, fov: float = 40.0, light_power: float = math.pi,
-              background: float | tuple[float, float, float]=1.0, backend: str = "auto") -> np.ndarray:
+def turntable(vertices: ArrayLike, faces: ArrayLike, path: str | os.PathLike[str] | None = None, *,
+              n: int = 8, elevation: float = 20.0, resolution: int = 256, colors: ArrayLike | None = None,
+              columns: int | None = None, distance: float | None = None, fov: float = 40.0,
+              light_power: float = math.pi, background: float | tuple[float, float, float] = 1.0,
+              backend: str = "auto") -> np.ndarray:
     """Render ``n`` views at evenly spaced azimuths around the mesh and tile them in a grid.
 
     Cameras orbit the bounding-box centre. With ``distance=None`` the mesh is framed: the

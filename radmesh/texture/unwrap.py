@@ -47,10 +47,10 @@ def _xatlas(V: np.ndarray, F: np.ndarray, padding: int, resolution: int):
             np.asarray(uvs, np.float64), float(atlas.width), float(atlas.height), int(atlas.chart_count))
 
 
-def unwrap_new_faces(V: np.ndarray, F: np.ndarray, corner_uvs: np.ndarray | None,
-                     new_face_mask: np.ndarray, texture: np.ndarray | None, *,
-                     fill: str = "nearest", padding: int = 2, min_texels: int = 16,
-                     texture_size: int = 1024, return_report: bool = False) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, UnwrapReport]:
+def unwrap_new_faces(V: np.ndarray, F: np.ndarray, corner_uvs: np.ndarray | None, new_face_mask: np.ndarray,
+                     texture: np.ndarray | None, *, fill: str = "nearest", padding: int = 2,
+                     min_texels: int = 16, texture_size: int = 1024,
+                     return_report: bool = False) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, UnwrapReport]:
     """Give the faces in ``new_face_mask`` fresh UVs in a free region of the atlas.
 
     The kept faces (``~new_face_mask``) keep their corner UVs bit for bit, and the texels they
