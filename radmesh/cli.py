@@ -17,9 +17,9 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from radmesh.errors import RadmeshError
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import numpy as np

@@ -31,7 +31,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -39,7 +39,6 @@ import scipy.sparse as sp
 from radmesh.errors import SelectionError
 from radmesh.mesh._arrays import as_faces
 from radmesh.mesh.edges import edges
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike

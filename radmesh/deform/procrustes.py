@@ -15,13 +15,11 @@ Jacobi kernel; elsewhere ``torch.linalg.svd`` is used with the same backward.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 import torch
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from typing import Any
 
 DEGENERATE_TOL = 1e-9
 

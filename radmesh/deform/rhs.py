@@ -9,13 +9,11 @@ transpose. CPU uses fused numba kernels, other devices torch gathers/scatters.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 import torch
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from typing import Any
 
 
 @numba.njit(nogil=True, cache=True)

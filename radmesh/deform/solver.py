@@ -8,6 +8,8 @@ qdldl use cholespy (double), whose solves are faster; scipy's SuperLU is the las
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 import scipy.sparse as sp
@@ -15,10 +17,6 @@ import scipy.sparse.linalg as spla
 import torch
 
 from radmesh.errors import MeshError
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from typing import Any
 
 SOLVERS = ("auto", "qdldl", "cholespy", "scipy")
 #: ``"auto"`` on CPU uses qdldl up to this many unknowns and cholespy above: qdldl factors about

@@ -5,11 +5,11 @@ from __future__ import annotations
 import csv
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from radmesh.atomic import atomic_write_text
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import os

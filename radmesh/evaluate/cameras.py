@@ -9,12 +9,12 @@ space, exactly what an nvdiffrast-style ``rasterize`` consumes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from radmesh.errors import ConfigError
 from radmesh.render.cameras import look_at
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike

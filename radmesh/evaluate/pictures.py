@@ -4,6 +4,7 @@ across snapshots, loss and face-count plot. Every function writes a PNG and retu
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,7 +12,6 @@ from radmesh.atomic import atomic_write
 from radmesh.errors import RunError
 from radmesh.evaluate.cameras import framing, orbit_cameras
 from radmesh.evaluate.raster import GRAY, HIGHLIGHT, shade_views, tile
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import os

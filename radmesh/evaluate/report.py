@@ -7,6 +7,7 @@ import json
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,10 +23,6 @@ from radmesh.evaluate.quality import face_quality_stats
 from radmesh.evaluate.rundir import RunRecord, find_target_length, is_run_dir, load_run_dir, read_mesh
 from radmesh.evaluate.topology import topology_metrics
 from radmesh.evaluate.vqa import load_vqa, vqa_views
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from typing import Any
 
 #: Tolerance (relative to the mesh size) under which a drift of the final export, which went through
 #: a float unit conversion, still counts as "unchanged". Snapshot drift is checked bit for bit.

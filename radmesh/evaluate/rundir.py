@@ -6,6 +6,7 @@ import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -13,10 +14,6 @@ from radmesh.errors import MeshError, RunError
 from radmesh.mesh import Normalization
 from radmesh.run.schema import CHECKSUM_SUFFIX, FINAL_MESHES, SNAPSHOT_DIR, read_npz, snapshot_files
 from radmesh.run.types import Snapshot, load_snapshot
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from typing import Any
 
 _SEL_NAMES = ("selection", "vsel", "selected", "deformed_vsel", "radmesh_selection")
 

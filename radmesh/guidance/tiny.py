@@ -15,8 +15,9 @@ Example
 
 from __future__ import annotations
 
-import torch
 from typing import TYPE_CHECKING
+
+import torch
 
 if TYPE_CHECKING:
     from diffusers import (IFPipeline, IFSuperResolutionPipeline, StableDiffusionPipeline,

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from radmesh.errors import MeshError
 from radmesh.mesh._arrays import as_faces, format_indices
 from radmesh.mesh._topology import analyze_topology
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components as _cc
@@ -10,7 +12,6 @@ from radmesh.mesh._arrays import as_faces, as_vertices
 from radmesh.mesh._topology import analyze_topology
 from radmesh.mesh.connected_components import connected_components
 from radmesh.mesh.degenerate_faces import degenerate_faces
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -10,7 +12,6 @@ from radmesh.mesh.cot_laplacian import cot_laplacian
 from radmesh.mesh.edges import edges
 from radmesh.mesh.vertex_normals import vertex_normals
 from radmesh.mesh.voronoi_areas import voronoi_areas
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -10,7 +11,6 @@ from radmesh.atomic import atomic_write_bytes
 from radmesh.errors import MeshError
 from radmesh.mesh._arrays import as_faces, as_vertices
 from radmesh.mesh.mesh import Mesh
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import os

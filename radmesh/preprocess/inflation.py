@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from radmesh.errors import ConfigError
 from radmesh.preprocess._ops import area_weighted_normals, as_faces, as_selection, as_vertices
 from radmesh.selection import _adjacency, _uniform_smooth, erode_selection
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike

@@ -3,13 +3,14 @@ closes each boundary loop with a fan, docs/method.md "Preprocessing")."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from radmesh.errors import MeshError
 from radmesh.preprocess._ops import as_faces, as_selection, as_vertices
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike

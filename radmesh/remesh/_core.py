@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -10,7 +11,6 @@ from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, collapse_short_ed
                                  refine_long_edges, remove_slivers, split_long_edges, tangential_smooth)
 from radmesh.remesh._project import Surface, interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike

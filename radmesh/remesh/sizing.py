@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -10,7 +11,6 @@ from radmesh.errors import ConfigError
 from radmesh.mesh._arrays import as_faces, as_vertices
 from radmesh.mesh.principal_curvatures import principal_curvatures
 from radmesh.mesh.voronoi_areas import voronoi_areas
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike

@@ -10,9 +10,9 @@ from here: nothing returned to the caller or saved for the backward.
 from __future__ import annotations
 
 import threading
+from typing import TYPE_CHECKING
 
 import numpy as np
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from numpy.typing import DTypeLike

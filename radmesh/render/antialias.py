@@ -11,6 +11,8 @@ point of the edge; it vanishes where the crossing is clamped.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 import torch
 
@@ -19,11 +21,8 @@ from radmesh.render import _kernels as K
 from radmesh.render._validate import check_pos, check_rast, check_tri, hash_device_tri
 from radmesh.render.backend import nvdiffrast_module, resolve_backend
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from typing import Any
-
     from numpy.typing import ArrayLike
 
 

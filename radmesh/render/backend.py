@@ -17,15 +17,14 @@ values), so the wrappers' input preparation can be checked without a GPU.
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from radmesh.errors import RenderError
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from types import ModuleType
-    from typing import Any
 
 BACKENDS = ("auto", "cpu", "nvdiffrast")
 NVDIFFRAST_INSTALL = ("pip install git+https://github.com/NVlabs/nvdiffrast.git "

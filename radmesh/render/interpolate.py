@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 
 from radmesh.errors import RenderError
 from radmesh.render._validate import check_rast, check_tri, device_tri
 from radmesh.render.backend import nvdiffrast_module, resolve_backend
 from radmesh.render.topology import TopologyHash
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from collections.abc import Sequence

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 import torch
 
@@ -11,11 +13,8 @@ from radmesh.render._workspace import scratch
 from radmesh.render._validate import check_pos, check_resolution, check_tri, device_tri
 from radmesh.render.backend import nvdiffrast_context, nvdiffrast_module, resolve_backend
 from radmesh.render.topology import TopologyHash
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from typing import Any
-
     from numpy.typing import ArrayLike
 
 

@@ -15,6 +15,7 @@ Cameras are square (aspect 1): a non-square ``resolution`` stretches the view.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -31,11 +32,8 @@ from radmesh.render.interpolate import interpolate, interpolate_pixels
 from radmesh.render.lights import Lights, default_lights
 from radmesh.render.rasterize import RasterizeCPU, rasterize, visibility_cpu
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from typing import Any
-
     from numpy.typing import ArrayLike
 
 ALBEDO = 0.5

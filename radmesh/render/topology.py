@@ -11,16 +11,14 @@ from __future__ import annotations
 import hashlib
 import weakref
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from radmesh.errors import RenderError
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from typing import Any
-
     from numpy.typing import ArrayLike
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -12,7 +13,6 @@ from radmesh.errors import RenderError
 from radmesh.render.cameras import orbit_cameras
 from radmesh.render.lights import camera_lights
 from radmesh.render.shading import _as_vertices, render_mesh
-from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import os
