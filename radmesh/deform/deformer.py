@@ -5,7 +5,6 @@ area-weighted centroid instead of a pinned vertex."""
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
