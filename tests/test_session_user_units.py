@@ -14,16 +14,10 @@ from radmesh.session import Session
 from tests.conftest import icosphere
 from tests.edits import run_to_end
 from tests.shapes import bump_cap
+from tests.test_run_user_units import OFFSET, SCALE, _obj_vertices
 
-OFFSET = np.array([1234.0, 0.0, 20.0])  # y and z near 0: the unit conversion rounds there
-SCALE = 37.0
 SHORT = ["render.resolution=40", "render.views=2", "device=cpu", "remesh.every=1",
          "remesh.init_iterations=2", "optim.lr=0.01", "seed=3"]
-
-
-def _obj_vertices(path) -> np.ndarray:
-    rows = [line.split()[1:4] for line in path.read_text().splitlines() if line.startswith("v ")]
-    return np.asarray(rows, dtype=np.float64)
 
 
 @pytest.fixture(scope="module")
