@@ -53,7 +53,12 @@ def test_viewer_lowers_llvmpipe_threads(gl, tmp_path):
     ps = gl
     from app.viewer import Viewer, ViewerOptions
 
-    names = {int(t.name): (t / "comm").read_text().strip() for t in Path("/proc/self/task").iterdir()}
+    names = {}
+    for t in Path("/proc/self/task").iterdir():
+        try:
+            names[int(t.name)] = (t / "comm").read_text().strip()
+        except OSError:             # a thread (e.g. a finished worker of an earlier test) ended meanwhile
+            pass
     lp = [tid for tid, n in names.items() if n.startswith("llvmpipe")]
     if not lp:
         unavailable("this OpenGL driver has no llvmpipe threads (hardware GL; CI renders with Mesa llvmpipe)")
