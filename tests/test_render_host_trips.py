@@ -1,9 +1,10 @@
-"""A shaded ``render_views`` on the nvdiffrast backend makes no host round trip.
+"""A shaded ``render_views`` on the nvdiffrast backend makes one host read: its finiteness flag.
 
 CUDA is stood in for by the meta device (no data: any copy to the host raises) and
 ``nvdiffrast.torch`` by the recording double of ``test_render_nvdiffrast_double``, which asserts
-nvdiffrast's preconditions. The dense shading that route uses is checked against the compact
-reference shading on the CPU, values and gradients.
+nvdiffrast's preconditions. The finiteness checks, the renderer's only planned reads, all go
+through ``_validate.all_finite`` and are counted there. The dense shading that route uses is
+checked against the compact reference shading on the CPU, values and gradients.
 """
 
 from __future__ import annotations
@@ -13,9 +14,10 @@ import pytest
 import torch
 
 from radmesh.errors import RenderError
-from radmesh.render import default_lights, rasterize, render_views, sample_cameras, topology_hash
+from radmesh.render import antialias, default_lights, rasterize, render_views, sample_cameras, topology_hash
+from radmesh.render import _validate
 from radmesh.render import topology as T
-from radmesh.render.shading import render_mesh, shade_dense, shade_torch, vertex_normals
+from radmesh.render.shading import _render_device, render_mesh, shade_dense, shade_torch, vertex_normals
 from tests.conftest import icosphere
 from tests.test_render_nvdiffrast_double import META, dr  # noqa: F401  (the fixture)
 
@@ -29,7 +31,17 @@ def _views(n=3, device=META):
     return cams.to(device), lights.to(device)
 
 
-def test_a_shaded_render_views_call_on_the_device_reads_nothing_back(dr, monkeypatch):
+@pytest.fixture
+def reads(monkeypatch):
+    """The shape of every tensor whose finiteness flag is read back (each read is a host sync on
+    a GPU), in order."""
+    seen: list[tuple[int, ...]] = []
+    real = _validate.all_finite
+    monkeypatch.setattr(_validate, "all_finite", lambda t: seen.append(tuple(t.shape)) or real(t))
+    return seen
+
+
+def test_a_shaded_render_views_call_on_the_device_reads_back_one_flag(dr, reads, monkeypatch):
     V, F = icosphere(1)
     h = topology_hash(F)
     tri = h.device_triangles(META)
@@ -45,6 +57,9 @@ def test_a_shaded_render_views_call_on_the_device_reads_nothing_back(dr, monkeyp
         (img.sum() + alpha.sum()).backward()
     assert x.grad is not None and x.grad.device == META
     assert prints == []
+    # one finiteness read per call, of the clip positions (rasterize's and antialias' checks of
+    # the same pos are not repeated, the vertices are covered by it)
+    assert reads == [(3, len(V), 4)] * 2
     assert [k for k, _ in dr.calls] == ["context"] + ["rasterize", "interpolate", "antialias"] * 2
     assert all(c["tri"] is tri for k, c in dr.calls if k != "context")
     assert dr.hashes_built == 1
@@ -113,3 +128,50 @@ def test_background_is_checked_on_the_host():
     for bad in (float("nan"), (0.1, 0.2), (0.1, float("inf"), 0.3)):
         with pytest.raises(RenderError, match="background must be"):
             render_mesh(V, F, cams, lights, resolution=8, background=bad)
+
+
+def test_a_cpu_render_reads_the_vertices_finiteness_once(reads):
+    V, F = icosphere(1)
+    cams, lights = _views(2, torch.device("cpu"))
+    col = torch.full((len(V), 3), 0.5, requires_grad=True)
+    render_views(V, F, cams, lights, resolution=8)  # the fused numba render
+    assert reads == [(len(V), 3)]
+    reads.clear()
+    render_mesh(V, F, cams, lights, resolution=8, colors=col)  # rasterize, shade_torch, antialias
+    assert reads == [(len(V), 3)]
+
+
+def test_the_public_primitives_still_check_pos_on_their_own(reads):
+    V, F = icosphere(1)
+    cams, _ = _views(2, torch.device("cpu"))
+    Vh = torch.cat([torch.as_tensor(V, dtype=torch.float32), torch.ones(len(V), 1)], dim=1)
+    pos = torch.einsum("bij,vj->bvi", cams.mvp, Vh).contiguous()
+    rast, _ = rasterize(pos, F, 8, backend="cpu")
+    color = torch.rand(2, 8, 8, 3, generator=torch.Generator().manual_seed(0))
+    antialias(color, rast, pos, F, backend="cpu")
+    assert reads == [tuple(pos.shape)] * 2
+    bad = pos.clone()
+    bad[1, 5, 0] = float("nan")
+    for call in (lambda: rasterize(bad, F, 8, backend="cpu"),
+                 lambda: antialias(color, rast, bad, F, backend="cpu")):
+        with pytest.raises(RenderError, match="pos contains NaN or infinite coordinates"):
+            call()
+
+
+def test_the_device_route_names_the_vertices_or_the_cameras_from_its_one_read(reads):
+    """The nvdiffrast route reads only the clip positions' flag; when it fails, the error still
+    says whether the vertices (and which) or the camera matrices are to blame. The check runs
+    before any nvdiffrast call, so CPU tensors show it."""
+    V, F = icosphere(1)
+    cams, lights = _views(2, torch.device("cpu"))
+    bg = torch.ones(3)
+    Vt = torch.as_tensor(V, dtype=torch.float32)
+    bad = Vt.clone()
+    bad[[4, 9], 1] = float("inf")
+    with pytest.raises(RenderError, match=r"first bad vertex indices: \[4, 9\]"):
+        _render_device(bad, F, cams, lights, 8, 8, bg, None, NV, None, True)
+    cams.mvp[1, 0, 0] = float("nan")
+    reads.clear()
+    with pytest.raises(RenderError, match="pos contains NaN"):
+        _render_device(Vt, F, cams, lights, 8, 8, bg, None, NV, None, True)
+    assert reads == [(2, len(V), 4), (len(V), 3)]  # the failed read, then the vertices looked at

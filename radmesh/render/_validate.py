@@ -14,11 +14,33 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 
+def all_finite(t: torch.Tensor) -> bool:
+    """Whether every entry of ``t`` is finite.
+
+    The reduction runs on the tensor's own device and only the one resulting flag reaches the
+    host: on a GPU this is a synchronisation, so every finiteness check of the renderer goes
+    through here (a meta tensor has no values and counts as finite).
+
+    Parameters
+    ----------
+    t : torch.Tensor of any shape and floating dtype.
+
+    Returns
+    -------
+    bool
+
+    Example
+    -------
+    >>> all_finite(torch.tensor([0.0, float("nan")]))
+    False
+    """
+    return t.device.type == "meta" or bool(torch.isfinite(t.detach()).all())
+
+
 def check_pos(pos: torch.Tensor, name: str = "pos") -> None:
     """``pos`` must be a float32 (B,V,4) tensor with finite entries.
 
-    Finiteness is reduced on the tensor's own device; only the one resulting flag reaches the host
-    (a meta tensor has no values and is not checked)."""
+    The layout is checked on the host, the finiteness with one :func:`all_finite` read."""
     if not isinstance(pos, torch.Tensor):
         raise RenderError(f"{name} must be a torch tensor of shape (B,V,4), got {type(pos)}")
     if pos.ndim != 3 or pos.shape[-1] != 4:
@@ -26,9 +48,19 @@ def check_pos(pos: torch.Tensor, name: str = "pos") -> None:
                           f"{tuple(pos.shape)}")
     if pos.dtype != torch.float32:
         raise RenderError(f"{name} must be float32, got {pos.dtype}")
-    if pos.device.type != "meta" and not bool(torch.isfinite(pos.detach()).all()):
+    if not all_finite(pos):
         raise RenderError(f"{name} contains NaN or infinite coordinates; check the vertices and "
                           "the camera matrices")
+
+
+def check_vertices_finite(v: torch.Tensor) -> None:
+    """(V,3) vertices must be finite: one :func:`all_finite` read; the bad rows are looked up
+    (on the host) only once the check has failed, and the error names the first five."""
+    if not all_finite(v):
+        vn = v.detach().cpu().numpy()
+        bad = np.flatnonzero(~np.isfinite(vn).all(axis=1))[:5].tolist()
+        raise RenderError(f"vertices contain NaN or infinite coordinates (first bad vertex "
+                          f"indices: {bad}); the geometry diverged or the input is corrupt")
 
 
 def check_tri(tri: ArrayLike, num_vertices: int) -> np.ndarray:

@@ -91,6 +91,15 @@ def antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri: A
         raise RenderError(f"color must be a floating-point tensor, got {color.dtype}")
     if topology_hash is not None and not isinstance(topology_hash, TopologyHash):
         raise RenderError("topology_hash must come from radmesh.render.topology_hash(tri)")
+    return _antialias(color, rast, pos, tri, topology_hash, pos_gradient_boost, backend=backend)
+
+
+def _antialias(color: torch.Tensor, rast: torch.Tensor, pos: torch.Tensor, tri: ArrayLike,
+               topology_hash: TopologyHash | None = None, pos_gradient_boost: float = 1.0, *,
+               backend: str = "auto") -> torch.Tensor:
+    """:func:`antialias` of inputs the caller has checked: ``pos`` through :func:`check_pos` (the
+    finiteness read included) and ``color``/``rast`` of matching shapes (as :func:`rasterize`
+    and a shading of its output give them); the triangles and the hash are checked here."""
     which = resolve_backend(backend, color.device)
     if which == "nvdiffrast":
         if topology_hash is None:

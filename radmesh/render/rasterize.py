@@ -108,6 +108,14 @@ def rasterize(pos: torch.Tensor, tri: ArrayLike, resolution: int | tuple[int, in
     """
     check_pos(pos)
     H, W = check_resolution(resolution)
+    return _rasterize(pos, tri, H, W, backend=backend, grad_db=grad_db, topology_hash=topology_hash)
+
+
+def _rasterize(pos: torch.Tensor, tri: ArrayLike, H: int, W: int, *, backend: str = "auto",
+               grad_db: bool = True,
+               topology_hash: TopologyHash | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`rasterize` of a ``pos`` the caller has passed through :func:`check_pos` (the
+    finiteness read included) and a checked ``(H, W)``; the triangles are checked here."""
     which = resolve_backend(backend, pos.device)
     if which == "nvdiffrast":
         tri_t = device_tri(tri, pos.shape[1], pos.device, topology_hash)

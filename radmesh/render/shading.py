@@ -23,14 +23,15 @@ import torch
 from radmesh.errors import RenderError
 from radmesh.render import _kernels as K
 from radmesh.render import _shade_kernels as SK
-from radmesh.render._validate import check_resolution, check_tri, hash_device_tri
+from radmesh.render._validate import (check_pos, check_resolution, check_tri, check_vertices_finite,
+                                      hash_device_tri)
 from radmesh.render._workspace import Lease, scratch, scratch_zeros
-from radmesh.render.antialias import AntialiasCPU, antialias
+from radmesh.render.antialias import AntialiasCPU, _antialias
 from radmesh.render.backend import resolve_backend
 from radmesh.render.cameras import Cameras
 from radmesh.render.interpolate import interpolate, interpolate_pixels
 from radmesh.render.lights import Lights, default_lights
-from radmesh.render.rasterize import RasterizeCPU, rasterize, visibility_cpu
+from radmesh.render.rasterize import RasterizeCPU, _rasterize, visibility_cpu
 from radmesh.render.topology import TopologyHash, topology_hash as build_topology_hash
 
 if TYPE_CHECKING:
@@ -158,20 +159,17 @@ class _RenderCPU(torch.autograd.Function):
         return (torch.from_numpy(gV.astype(np.float32)),) + (None,) * 9
 
 
-def _as_vertices(vertices) -> torch.Tensor:
+def _as_vertices(vertices, check_finite: bool = True) -> torch.Tensor:
+    """(V,3) float32 tensor of ``vertices``, checked finite unless ``check_finite=False`` (for a
+    caller that checks positions derived from them instead)."""
     if isinstance(vertices, torch.Tensor):
         v = vertices if vertices.dtype == torch.float32 else vertices.to(torch.float32)
     else:
         v = torch.as_tensor(np.asarray(vertices, dtype=np.float32))
     if v.ndim != 2 or v.shape[1] != 3:
         raise RenderError(f"vertices must have shape (V,3), got {tuple(v.shape)}")
-    # one reduction on the vertices' own device, one flag to the host (a meta tensor has no values);
-    # the bad rows are looked up only once the check has failed
-    if v.device.type != "meta" and not bool(torch.isfinite(v.detach()).all()):
-        vn = v.detach().cpu().numpy()
-        bad = np.flatnonzero(~np.isfinite(vn).all(axis=1))[:5].tolist()
-        raise RenderError(f"vertices contain NaN or infinite coordinates (first bad vertex "
-                          f"indices: {bad}); the geometry diverged or the input is corrupt")
+    if check_finite:
+        check_vertices_finite(v)
     return v
 
 
@@ -308,7 +306,9 @@ def render_mesh(vertices: ArrayLike, faces: ArrayLike, cameras: Cameras, lights:
         raise RenderError(f"cameras must be a radmesh.render.Cameras, got {type(cameras)}")
     H, W = check_resolution(resolution)
     dev = cameras.device
-    V = _as_vertices(vertices).to(dev)
+    on_device = resolve_backend(backend, dev) == "nvdiffrast"
+    # a render reads finiteness back once: the vertices here, or on nvdiffrast the clip positions
+    V = _as_vertices(vertices, check_finite=not on_device).to(dev)
     n = len(cameras)
     lights = default_lights(cameras) if lights is None else lights
     if len(lights) != n:
@@ -319,7 +319,7 @@ def render_mesh(vertices: ArrayLike, faces: ArrayLike, cameras: Cameras, lights:
         raise RenderError(f"background must be a float or an RGB triple, got {background!r}")
     bg_outside = bool(bg.min() < 0 or bg.max() > 1)
     bg = bg.to(dev).expand(3)
-    if resolve_backend(backend, dev) == "nvdiffrast":
+    if on_device:
         return _render_device(V, faces, cameras, lights, H, W, bg, colors, backend, topology_hash,
                               antialiased)
     tri_np = check_tri(faces, V.shape[0])
@@ -347,7 +347,7 @@ def render_mesh(vertices: ArrayLike, faces: ArrayLike, cameras: Cameras, lights:
     if fused:
         rast = RasterizeCPU.apply(pos.cpu(), tri_np, H, W, False)[0].to(dev)
     else:
-        rast, _ = rasterize(pos, tri_np, (H, W), backend=backend)
+        rast, _ = _rasterize(pos, tri_np, H, W, backend=backend)  # V was checked finite
     col = None
     if colors is not None:
         col = torch.as_tensor(colors, dtype=torch.float32, device=dev)
@@ -368,8 +368,8 @@ def render_mesh(vertices: ArrayLike, faces: ArrayLike, cameras: Cameras, lights:
             img = AntialiasCPU.apply(img.cpu(), pos.cpu(), rast_np, tri_np,
                                      topology_hash.opposite, 1.0, True).to(dev)
         else:
-            img = antialias(img, rast, pos, tri_np, topology_hash=topology_hash,
-                            backend=backend).flip(1).permute(0, 3, 1, 2)
+            img = _antialias(img, rast, pos, tri_np, topology_hash=topology_hash,
+                             backend=backend).flip(1).permute(0, 3, 1, 2)
     else:
         img = img.flip(1).permute(0, 3, 1, 2)
     rgb = img[:, :3]
@@ -405,7 +405,16 @@ def _render_device(V, faces, cameras, lights, H, W, bg, colors, backend, topolog
     vn, fn = vertex_normals(V, tri_t.long())
     Vh = torch.cat([V, torch.ones_like(V[:, :1])], dim=1)
     pos = torch.einsum("bij,vj->bvi", cameras.mvp.to(dev), Vh).contiguous()
-    rast, _ = rasterize(pos, tri_t, (H, W), backend=backend, topology_hash=topology_hash)
+    # the render's one finiteness read: a non-finite vertex makes its clip positions non-finite
+    if pos.shape[0]:
+        try:
+            check_pos(pos)
+        except RenderError:
+            check_vertices_finite(V)  # the vertices are the cause: name their bad rows
+            raise
+    else:
+        check_vertices_finite(V)
+    rast, _ = _rasterize(pos, tri_t, H, W, backend=backend, topology_hash=topology_hash)
     col = None
     if colors is not None:
         col = torch.as_tensor(colors, dtype=torch.float32, device=dev)
@@ -415,7 +424,7 @@ def _render_device(V, faces, cameras, lights, H, W, bg, colors, backend, topolog
                       lights.power.to(dev).to(torch.float32), bg, col, backend=backend,
                       topology_hash=topology_hash)
     if antialiased:
-        img = antialias(img, rast, pos, tri_t, topology_hash=topology_hash, backend=backend)
+        img = _antialias(img, rast, pos, tri_t, topology_hash=topology_hash, backend=backend)
     img = img.flip(1).permute(0, 3, 1, 2)
     return img[:, :3].clamp(0.0, 1.0), img[:, 3:4]
 
