@@ -174,7 +174,7 @@ def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndar
     Each iteration: split every eligible edge longer than 4/3·L (all at once with red refinement, then
     longest-edge bisection until none is left), collapse edges shorter than 4/5·L (rejecting collapses
     that would create an edge longer than 4/3·L, flip a face, break manifoldness or drop a valence
-    below 3), flip edges towards valence 6 (4 on a boundary), smooth tangentially (area-weighted
+    below 3), flip edges towards valence 6 (4 on a boundary), smooth tangentially (towards the neighbour
     centroids) and project the moved vertices onto the input surface (boundary vertices onto the input
     boundary) by a local walk. Finally, very short edges are collapsed onto an endpoint and faces of
     quality below 0.5 are repaired by flips and vertex moves on the input surface.

@@ -868,12 +868,16 @@ def flip_valences(w, rule):
 def tangential_smooth(w, lam, cos_min):
     """One Jacobi sweep of tangential smoothing of the selected vertices of the :class:`Work` mesh ``w``.
 
-    Interior vertices move towards the area-weighted centroid of their incident faces' centroids,
-    projected onto the tangent plane (area-weighted normal); boundary vertices move along the boundary
-    towards the midpoint of their two boundary neighbours. Locked vertices (selected vertices that share
-    a face with an unselected one) stay put, so every face that touches an unselected vertex keeps its
-    geometry bit for bit. Moves that would turn a face by more than ``acos(cos_min)`` are undone.
-    ``lam`` is the step towards the target (1 = all the way). Returns the number of vertices moved.
+    Interior vertices move towards the centroid of their neighbours (uniform Laplacian), projected onto
+    the tangent plane (area-weighted normal); boundary vertices move along the boundary towards the
+    midpoint of their two boundary neighbours. Locked vertices (selected vertices that share a face with
+    an unselected one) stay put, so every face that touches an unselected vertex keeps its geometry bit
+    for bit. Moves that would turn a face by more than ``acos(cos_min)`` are undone. ``lam`` is the step
+    towards the target (1 = all the way). Returns the number of vertices moved.
+
+    The neighbour centroid gives better shaped triangles than the area-weighted centroid of the incident
+    faces' centroids (face quality mean 0.987 against 0.984 on a uniform sphere remeshed at its own
+    edge length, 0.978 against 0.973 on the stretched spot at half its mean edge: bench/remesh_bench.py).
     """
     P, F, opp, vhe, vb, sel, lock = w.P, w.F, w.opp, w.vhe, w.vb, w.sel, w.lock
     alive, moved, cnt, buf, Q, W = w.alive, w.moved, w.cnt, w.buf, w.Q, w.W
@@ -882,7 +886,8 @@ def tangential_smooth(w, lam, cos_min):
     for v in range(nV):
         for k in range(7):
             W[v, k] = 0.0
-    # face pass: area-weighted centroid and normal sums
+    # face pass: each corner gets the other two corners (so an interior vertex sums every neighbour
+    # twice) and the face's area-weighted normal
     for f in range(nF):
         if F[f, 0] < 0:
             continue
@@ -890,16 +895,15 @@ def tangential_smooth(w, lam, cos_min):
         y = F[f, 1]
         z = F[f, 2]
         ux, uy, uz = _fnormal(P, x, y, z)
-        A = np.sqrt(ux * ux + uy * uy + uz * uz)
-        cx = A * (P[x, 0] + P[y, 0] + P[z, 0])
-        cy = A * (P[x, 1] + P[y, 1] + P[z, 1])
-        cz = A * (P[x, 2] + P[y, 2] + P[z, 2])
+        sx = P[x, 0] + P[y, 0] + P[z, 0]
+        sy = P[x, 1] + P[y, 1] + P[z, 1]
+        sz = P[x, 2] + P[y, 2] + P[z, 2]
         for j in range(3):
             w = F[f, j]
-            W[w, 0] += A
-            W[w, 1] += cx
-            W[w, 2] += cy
-            W[w, 3] += cz
+            W[w, 0] += 2.0
+            W[w, 1] += sx - P[w, 0]
+            W[w, 2] += sy - P[w, 1]
+            W[w, 3] += sz - P[w, 2]
             W[w, 4] += ux
             W[w, 5] += uy
             W[w, 6] += uz
@@ -949,9 +953,9 @@ def tangential_smooth(w, lam, cos_min):
             nx /= nn
             ny /= nn
             nz /= nn
-            dx = W[v, 1] / (3.0 * sa) - P[v, 0]
-            dy = W[v, 2] / (3.0 * sa) - P[v, 1]
-            dz = W[v, 3] / (3.0 * sa) - P[v, 2]
+            dx = W[v, 1] / sa - P[v, 0]
+            dy = W[v, 2] / sa - P[v, 1]
+            dz = W[v, 3] / sa - P[v, 2]
             dn = dx * nx + dy * ny + dz * nz
             Q[v, 0] = P[v, 0] + lam * (dx - dn * nx)
             Q[v, 1] = P[v, 1] + lam * (dy - dn * ny)
