@@ -405,29 +405,57 @@ def compact(w):
     return k, m
 
 
-@njit(nogil=True, cache=True)
-def _lengths_ok(p, smove, c, d, f0, f1, Le2, P, F, fb, n):
-    """Whether no edge of the faces in fan ``fb[:n]`` (other than f0, f1) gets longer than ``sqrt(Le2)``
-    when the fan's vertex moves to ``p`` (with ``smove`` False the edges to c and d exist already)."""
+@njit(nogil=True, cache=True, inline="always")
+def _edge_long(p, smove, c, d, f0, f1, Le2, P, F, g):
+    """Whether face ``g // 3`` of a fan (other than f0, f1) gets an edge longer than ``sqrt(Le2)`` when the
+    fan's vertex moves to ``p`` (with ``smove`` False the edges to c and d exist already)."""
+    fg = g // 3
+    if fg == f0 or fg == f1:
+        return False
     px, py, pz = p
-    for k in range(n):
-        g = fb[k]
-        fg = g // 3
-        if fg == f0 or fg == f1:
-            continue
-        y = _tgt(F, g)
-        z = _src(F, prv(g))
-        ax = P[y, 0] - px
-        ay = P[y, 1] - py
-        az = P[y, 2] - pz
-        if ax * ax + ay * ay + az * az > Le2 and (smove or (y != c and y != d)):
-            return False
-        bx = P[z, 0] - px
-        by = P[z, 1] - py
-        bz = P[z, 2] - pz
-        if bx * bx + by * by + bz * bz > Le2 and (smove or (z != c and z != d)):
-            return False
-    return True
+    y = _tgt(F, g)
+    ax = P[y, 0] - px
+    ay = P[y, 1] - py
+    az = P[y, 2] - pz
+    if ax * ax + ay * ay + az * az > Le2 and (smove or (y != c and y != d)):
+        return True
+    z = _src(F, prv(g))
+    bx = P[z, 0] - px
+    by = P[z, 1] - py
+    bz = P[z, 2] - pz
+    return bx * bx + by * by + bz * bz > Le2 and (smove or (z != c and z != d))
+
+
+@njit(nogil=True, cache=True)
+def _fan_lengths(v, p, smove, c, d, f0, f1, Le2, P, F, opp, vhe, buf):
+    """:func:`fan` of ``v`` into ``buf`` that stops at the first face that :func:`_edge_long` rejects:
+    the fan size, or -1 on a rejection or a full buffer (most collapse candidates are rejected here, so
+    the rest of their fan is never walked)."""
+    h0 = vhe[v]
+    n = 0
+    h = h0
+    while True:
+        if n >= buf.shape[0] or _edge_long(p, smove, c, d, f0, f1, Le2, P, F, h):
+            return -1
+        buf[n] = h
+        n += 1
+        o = opp[h]
+        if o == -1:
+            break
+        h = nxt(o)
+        if h == h0:
+            return n
+    h = h0
+    while True:
+        q = opp[prv(h)]
+        if q == -1:
+            break
+        h = q
+        if n >= buf.shape[0] or _edge_long(p, smove, c, d, f0, f1, Le2, P, F, h):
+            return -1
+        buf[n] = h
+        n += 1
+    return n
 
 
 @njit(nogil=True, cache=True)
@@ -478,11 +506,14 @@ def _collapse_ok(r, s, p, smove, c, d, bedge, f0, f1, Le2, cos_min, w):
             dz = P[d, 2] - pz
             if dx * dx + dy * dy + dz * dz > Le2:
                 return False, 0, 0
-    nr = fan(r, opp, vhe, buf)
-    if nr < 0 or not _lengths_ok(p, smove, c, d, f0, f1, Le2, P, F, buf, nr):
+    nr = _fan_lengths(r, p, smove, c, d, f0, f1, Le2, P, F, opp, vhe, buf)
+    if nr < 0:
         return False, 0, 0
-    ns = fan(s, opp, vhe, buf2)
-    if ns < 0 or (smove and not _lengths_ok(p, smove, c, d, f0, f1, Le2, P, F, buf2, ns)):
+    if smove:
+        ns = _fan_lengths(s, p, smove, c, d, f0, f1, Le2, P, F, opp, vhe, buf2)
+    else:
+        ns = fan(s, opp, vhe, buf2)
+    if ns < 0:
         return False, 0, 0
     if not _normals_ok(p, f0, f1, Le2, cos_min, P, F, buf, nr):
         return False, 0, 0
