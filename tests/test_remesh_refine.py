@@ -21,3 +21,31 @@ def test_all_long_edges_give_one_to_four_subdivision():
     assert np.array_equal(np.bincount(val), np.bincount(np.r_[np.full(12, 5), np.full(len(r.vertices) - 12, 6)]))
     # the four children of a face are similar to it: the same qualities, four times over
     assert np.allclose(np.sort(fq(r.vertices, r.faces)), np.sort(np.repeat(fq(V, F), 4)), atol=1e-12)
+
+
+def test_split_after_refine_visits_only_what_refine_changed(monkeypatch):
+    """``split_long_edges(after_refine=True)`` skips, in its first pass, the faces refinement left alone;
+    the mesh it leaves is bit-identical to a first pass over every face."""
+    import radmesh.remesh._core as core
+    from radmesh.remesh._ops import Work, split_long_edges
+    from tests.conftest import spot_stretch
+
+    V, F = spot_stretch()
+    sel = V[:, 1] >= np.quantile(V[:, 1], 0.4)
+    splits = []
+
+    def both(w, hi, after_refine=False):
+        assert after_refine
+        full = Work(*[a.copy() for a in w])
+        expect = split_long_edges(full, hi, False)
+        got = split_long_edges(w, hi, True)
+        assert got == expect
+        for name, a, b in zip(Work._fields, w, full):
+            if name != "tch":  # the stamps differ by design
+                assert np.array_equal(a, b), name
+        splits.append(got[1])
+        return got
+
+    monkeypatch.setattr(core, "split_long_edges", both)
+    remesh(V, F, 0.5 * mean_edge(V, F), selection=sel)
+    assert len(splits) == 2 and splits[0] > 1000  # the first iteration bisects many edges after refinement

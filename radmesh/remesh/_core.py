@@ -289,7 +289,7 @@ def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndar
     for _it in range(iterations):
         while refine_long_edges(w, SPLIT_ABOVE)[0] != 0:
             w = _grow(w)  # too small for all the splits (nothing changed yet)
-        while split_long_edges(w, SPLIT_ABOVE)[0] != 0:
+        while split_long_edges(w, SPLIT_ABOVE, True)[0] != 0:
             w = _grow(w)  # the arrays are full: the split resumes where it stopped
         collapse_short_edges(w, _COLLAPSE)
         compact(w)

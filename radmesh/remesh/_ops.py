@@ -264,22 +264,29 @@ def _split(h, w):
 
 
 @njit(nogil=True, cache=True)
-def split_long_edges(w, hi):
+def split_long_edges(w, hi, after_refine=False):
     """Split (at the midpoint) every eligible edge of the :class:`Work` mesh ``w`` longer than
     ``hi * L_edge`` until none is left.
 
     Each pass splits the edges that are the longest of both their faces (longest-edge bisection), so
-    repeated passes never create slivers.
+    repeated passes never create slivers. With ``after_refine`` the call follows
+    :func:`refine_long_edges` with the same ``hi``, which split every eligible long edge and marked
+    ``tch[v] = 1`` on each vertex whose faces it changed: a long eligible edge can only be left in a
+    face with such a vertex, so the first pass visits only those (later passes always visit only the
+    faces the previous pass changed).
 
     Returns ``(status, n_split)``; status 1 means the arrays are full: grow them and call again, and the
     call resumes exactly where it stopped (so the result does not depend on the initial capacity).
     """
     P, F, opp, sel, Lv, cnt, tch = w.P, w.F, w.opp, w.sel, w.Lv, w.cnt, w.tch
     total = 0
+    # pass p marks the vertices of the faces it changes with tch = p + 1 and visits the faces with a
+    # vertex marked by pass p - 1 or p (pass 1 with after_refine: by refine_long_edges, tch = 1)
     if cnt[4] == 0:
         # fresh call (cnt[3:6] hold the position of a call interrupted by full arrays)
-        for v in range(cnt[0]):
-            tch[v] = 0
+        if not after_refine:
+            for v in range(cnt[0]):
+                tch[v] = 0
         pas = 1
         ns = 0
         f = 0
@@ -289,8 +296,8 @@ def split_long_edges(w, hi):
         ns = cnt[5]
     while True:
         while f < cnt[1]:
-            if F[f, 0] >= 0 and (pas == 1 or tch[F[f, 0]] >= pas - 1 or tch[F[f, 1]] >= pas - 1
-                                 or tch[F[f, 2]] >= pas - 1):
+            if F[f, 0] >= 0 and ((pas == 1 and not after_refine) or tch[F[f, 0]] >= pas
+                                 or tch[F[f, 1]] >= pas or tch[F[f, 2]] >= pas):
                 for i in range(3):
                     h = 3 * f + i
                     t = opp[h]
@@ -324,12 +331,12 @@ def split_long_edges(w, hi):
                         cnt[5] = ns
                         return 1, total + ns
                     _split(h, w)
-                    tch[a] = pas
-                    tch[b] = pas
-                    tch[c] = pas
-                    tch[cnt[0] - 1] = pas
+                    tch[a] = pas + 1
+                    tch[b] = pas + 1
+                    tch[c] = pas + 1
+                    tch[cnt[0] - 1] = pas + 1
                     if t != -1:
-                        tch[d] = pas
+                        tch[d] = pas + 1
                     ns += 1
                     break
             f += 1
@@ -1281,11 +1288,17 @@ def refine_long_edges(w, hi):
     refinement) instead of the cascade of bisections :func:`split_long_edges` needs, which leaves many
     edges too short that the collapse step then removes again.
 
+    Every vertex whose faces it changes gets ``tch[v] = 1``, every other one 0 (what
+    ``split_long_edges(w, hi, after_refine=True)`` reads).
+
     Returns ``(status, n_split)``; status 1 means the arrays are too small for all the splits (nothing
     was changed): grow them and call again.
     """
-    P, F, opp, vhe, val, sel, Lv, cnt, buf = w.P, w.F, w.opp, w.vhe, w.val, w.sel, w.Lv, w.cnt, w.buf
+    P, F, opp, vhe, val, sel, Lv, cnt, buf, tch = (w.P, w.F, w.opp, w.vhe, w.val, w.sel, w.Lv, w.cnt, w.buf,
+                                                   w.tch)
     nF = cnt[1]
+    for v in range(cnt[0]):
+        tch[v] = 0
     ea = np.empty(3 * nF, np.int64)
     eb = np.empty(3 * nF, np.int64)
     n = 0
@@ -1332,9 +1345,16 @@ def refine_long_edges(w, hi):
             if _src(F, prv(g)) == b:
                 h = prv(g)
                 break
+        tch[a] = 1
+        tch[b] = 1
         if h < 0:
             continue
+        tch[F[h // 3, (h % 3 + 2) % 3]] = 1
+        t = opp[h]
+        if t != -1:
+            tch[F[t // 3, (t % 3 + 2) % 3]] = 1
         _split(h, w)
+        tch[cnt[0] - 1] = 1
         ea[ns] = a  # the parents of new vertex first + ns
         eb[ns] = b
         ns += 1
@@ -1357,6 +1377,9 @@ def refine_long_edges(w, hi):
                 if _edge_exists(y, z, F, opp, vhe, w.buf2):
                     continue
                 _flip(w, g // 3, g % 3)
+                tch[x] = 1
+                tch[y] = 1
+                tch[z] = 1
                 done = False
                 break
             if done:
