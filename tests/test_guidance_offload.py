@@ -1,5 +1,5 @@
-"""The device-dependent parts of the text guidances, on the CPU with tiny models: accelerate's
-offload hooks and their order, where the one-off prompt encode runs, the refusals and the OOM
+"""The device-dependent parts of the text guidances, on the CPU with tiny models: the offload
+hooks, their order and what they copy, where the one-off prompt encode runs, the refusals and the OOM
 advice, and the import that used to print transformers' torchvision warning.
 
 The meta device stands in for a GPU where a device other than the encoder's is needed: any copy of
@@ -20,12 +20,14 @@ from tests.machine import require
 require("diffusers", "the [text] extra (diffusers) is not installed on this machine")
 require("accelerate", "the [text] extra (accelerate) is not installed on this machine")
 
-from radmesh.errors import ConfigError  # noqa: E402
+from torch.utils._python_dispatch import TorchDispatchMode  # noqa: E402
+
+from radmesh.errors import ConfigError, GuidanceUnavailable  # noqa: E402
 
 META = torch.device("meta")
 from radmesh.guidance import hub, make_guidance  # noqa: E402
 from radmesh.guidance.csd import CSDConfig, CSDGuidance  # noqa: E402
-from radmesh.guidance.offload import check_offload, offload_models, parse_offload  # noqa: E402
+from radmesh.guidance.offload import HostCopyOffload, check_offload, offload_models, parse_offload  # noqa: E402
 from radmesh.guidance.tiny import _if_scheduler, make_tiny_if, make_tiny_sd, make_tiny_t5, tiny_if_unet  # noqa: E402
 
 
@@ -38,7 +40,8 @@ def _offline(monkeypatch, tmp_path_factory):
 
 
 def _unets(seed: int = 0):
-    return tiny_if_unet(1, seed=seed), tiny_if_unet(2, seed=seed + 1)
+    # frozen, as the guidances' builders leave them
+    return tiny_if_unet(1, seed=seed).requires_grad_(False), tiny_if_unet(2, seed=seed + 1).requires_grad_(False)
 
 
 def _csd(u1, u2, offload=None) -> CSDGuidance:
@@ -56,51 +59,175 @@ def _loss_and_grad(guid: CSDGuidance):
     return loss.detach(), x.grad
 
 
+def _call(unets, k: int, device: torch.device, x: torch.Tensor | None = None):
+    """One forward of stage I (k=0) or stage II (k=1) of ``unets`` with inputs on ``device``."""
+    u = unets[k]
+    if x is None:
+        x = torch.rand(1, u.config.in_channels, 32, 32, generator=torch.Generator().manual_seed(k)).to(device)
+    kw = {"class_labels": torch.tensor([5], device=device)} if k == 1 else {}
+    emb = torch.randn(1, 77, 32, generator=torch.Generator().manual_seed(2)).to(device)
+    return u(x, torch.tensor([10], device=device), encoder_hidden_states=emb, **kw).sample
+
+
+class _Ops(TorchDispatchMode):
+    """Records the name of every tensor operation run inside it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.ops.append(str(func.overloadpacket))
+        return func(*args, **(kwargs or {}))
+
+
 # --------------------------------------------------------------------------------------------
 # offload hooks
 # --------------------------------------------------------------------------------------------
 
 def test_model_offload_chains_the_two_stages_in_a_ring():
-    from accelerate.hooks import CpuOffload
-
     u1, u2 = _unets()
     off = offload_models([u1, u2], "model", torch.device("cpu"))
+    h1, h2 = off.hooks
     assert off.mode == "model" and [h.model for h in off.hooks] == [u1, u2]
-    h1, h2 = u1._hf_hook, u2._hf_hook
-    assert isinstance(h1, CpuOffload) and isinstance(h2, CpuOffload)
+    assert isinstance(h1, HostCopyOffload) and isinstance(h2, HostCopyOffload)
     # before stage I's forward stage II goes back to the host, and before stage II's stage I does
-    assert h1.prev_module_hook.model is u2
-    assert h2.prev_module_hook.model is u1
-    assert h1.execution_device == h2.execution_device == torch.device("cpu")
-    assert all(p.device.type == "cpu" for u in (u1, u2) for p in u.parameters())
+    assert h1.prev is h2 and h2.prev is h1
+    assert h1.device == h2.device == torch.device("cpu") and not h1.pinned and not h2.pinned
+    # the models start offloaded, each holding exactly its host copies (one per distinct tensor)
+    for h, u in ((h1, u1), (h2, u2)):
+        held = {id(t) for t in list(u.parameters()) + list(u.buffers())}
+        assert not h.resident and held == {id(t) for t in h.host_tensors()}
+        assert len(h.host_tensors()) == len(held)
 
 
-@pytest.mark.parametrize("run", [0, 1])
-def test_model_offload_moves_the_other_stage_off_before_each_forward(run):
-    """Stage I's forward first sends stage II back to the host, and stage II's sends stage I. The
-    other UNet is put on the meta device to stand for "resident on the GPU", and each hook's
-    offload is recorded (accelerate only offloads a model that is not on the host)."""
-    unets = list(_unets())
-    off = offload_models(unets, "model", torch.device("cpu"))
-    events = []
+def test_model_offload_moves_the_other_stage_off_before_each_forward():
+    """Calls I, II, I, II: each forward first sends the other UNet back to the host, then brings
+    its own weights over, so only the running UNet is resident. The meta device stands for the
+    GPU; every onload and offload that changes where a model lives is recorded."""
+    unets = _unets()
+    off = offload_models(list(unets), "model", META)
     names = ("I", "II")
-    for name, h in zip(names, off.hooks):
-        h.offload = (lambda n: lambda: events.append(f"offload {n}"))(name)
-    for name, u in zip(names, unets):
-        u.conv_in.register_forward_pre_hook((lambda n: lambda m, a: events.append(f"run {n}"))(name))
-    other = unets[1 - run]
-    other.to(META)
-    u = unets[run]
-    x = torch.randn(1, u.config.in_channels, 32, 32)
-    kw = {"class_labels": torch.tensor([5])} if run == 1 else {}
-    u(x, torch.tensor([10]), encoder_hidden_states=torch.randn(1, 77, 32), **kw)
-    assert events == [f"offload {names[1 - run]}", f"run {names[run]}"]
+    events: list[str] = []
+    for n, h in zip(names, off.hooks):
+        for what in ("onload", "offload"):
+            def rec(real=getattr(h, what), h=h, label=f"{what} {n}", moves=what == "offload"):
+                if h.resident == moves:
+                    events.append(label)
+                real()
+            setattr(h, what, rec)
+    where = lambda: "/".join(next(u.parameters()).device.type for u in unets)  # noqa: E731
+    for n, u in zip(names, unets):
+        u.conv_in.register_forward_pre_hook(lambda m, a, n=n: events.append(f"run {n} with {where()}"))
+    for k in (0, 1, 0, 1):
+        assert _call(unets, k, META).device == META
+    assert events == ["onload I", "run I with meta/cpu",
+                      "offload I", "onload II", "run II with cpu/meta",
+                      "offload II", "onload I", "run I with meta/cpu",
+                      "offload I", "onload II", "run II with cpu/meta"]
+
+
+def test_model_offload_copies_no_weight_back_and_keeps_the_host_copies_bit_identical():
+    """An offload runs no tensor operation at all (no device-to-host copy: on meta one would even
+    fail); an onload is one copy per host tensor. After five swaps the host copies are the same
+    tensors, at the same addresses, with the original values."""
+    unets = _unets()
+    ref = [{k: v.clone() for k, v in u.state_dict().items()} for u in unets]
+    off = offload_models(list(unets), "model", META)
+    host = [h.host_tensors() for h in off.hooks]
+    ptrs = [[t.data_ptr() for t in hs] for hs in host]
+    ops: dict[str, list[list[str]]] = {"onload": [], "offload": []}
+    for h in off.hooks:
+        for what in ("onload", "offload"):
+            def rec(real=getattr(h, what), h=h, what=what):
+                if h.resident == (what == "offload"):  # record the calls that move a model
+                    with _Ops() as mode:
+                        real()
+                    ops[what].append(mode.ops)
+                else:
+                    real()
+            setattr(h, what, rec)
+    for k in (0, 1, 0, 1, 0):
+        _call(unets, k, META)
+    off.release()
+    assert ops["offload"] == [[]] * 5
+    assert len(ops["onload"]) == 5
+    for k, o in zip((0, 1, 0, 1, 0), ops["onload"]):
+        assert o.count("aten._to_copy") == len(host[k]) and set(o) <= {"aten._to_copy", "aten.detach", "aten.alias"}
+    for h, hs, ps, u, r in zip(off.hooks, host, ptrs, unets, ref):
+        assert not h.resident
+        assert all(a is b for a, b in zip(h.host_tensors(), hs)) and [t.data_ptr() for t in hs] == ps
+        sd = u.state_dict()
+        assert sd.keys() == r.keys() and all(torch.equal(sd[k], r[k]) for k in r)
+
+
+def test_gradients_reach_the_inputs_when_the_other_model_ran_in_between():
+    """Stage I's forward, then stage II's (which offloads stage I), then the backward of stage I's
+    output: the graph keeps the device weights it used, so the input gradient is the plain
+    model's, bit for bit (on the CPU, where the device copies are separate copies), and on meta
+    the backward runs on the device."""
+    def forward_other_backward(unets, device):
+        x = torch.rand(1, 3, 32, 32, generator=torch.Generator().manual_seed(3)).to(device).requires_grad_(True)
+        out = _call(unets, 0, device, x)
+        _call(unets, 1, device)
+        (out * out).sum().backward()
+        return out.detach(), x.grad
+
+    ref = forward_other_backward(_unets(), torch.device("cpu"))
+    unets = _unets()
+    off = offload_models(list(unets), "model", torch.device("cpu"))
+    got = forward_other_backward(unets, torch.device("cpu"))
+    assert not off.hooks[0].resident and off.hooks[1].resident  # stage I left before its backward
+    assert torch.equal(got[0], ref[0]) and torch.equal(got[1], ref[1])
+    assert float(got[1].abs().sum()) > 0
+
+    unets = _unets()
+    offload_models(list(unets), "model", META)
+    _, g = forward_other_backward(unets, META)
+    assert g.device == META and g.shape == (1, 3, 32, 32)
+
+
+def test_a_tensor_changed_in_place_while_resident_is_copied_back():
+    """The one case an offload copies to the host: a weight edited in place, or loaded with
+    load_state_dict, while the model is resident survives the swap (the unchanged ones are not
+    copied). A model with trainable weights is refused (their gradients would be dropped with
+    the device copies)."""
+    cpu = torch.device("cpu")
+    net = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.Linear(2, 2)).requires_grad_(False)
+    off = offload_models([net], "model", cpu)
+    (h,) = off.hooks
+    host = h.host_tensors()
+    before = [t.clone() for t in host]
+    net(torch.rand(4, 3))
+    assert h.resident and net[0].weight is not host[0]  # a separate device copy
+    with torch.no_grad():
+        net[0].weight.add_(1.0)
+    net.load_state_dict({"1.bias": torch.tensor([5.0, 6.0])}, strict=False)
+    edited = [t.clone() for t in (net[0].weight, net[1].bias)]
+    with _Ops() as mode:
+        off.release()
+    assert mode.ops.count("aten.copy_") == 2  # the two edited tensors, nothing else
+    assert net[0].weight is host[0] and net[1].bias is host[3]
+    assert torch.equal(host[0], edited[0]) and torch.equal(host[3], edited[1])
+    assert torch.equal(host[1], before[1]) and torch.equal(host[2], before[2])
+    net(torch.rand(4, 3))  # the next onload brings the edits back to the device
+    assert torch.equal(net[0].weight, edited[0]) and torch.equal(net[1].bias, edited[1])
+    with pytest.raises(ConfigError, match="frozen weights only.*2 parameters of Linear require grad"):
+        offload_models([torch.nn.Linear(2, 2)], "model", cpu)
+
+
+def test_model_offload_needs_no_accelerate(monkeypatch):
+    monkeypatch.setitem(sys.modules, "accelerate", None)  # as if it were not installed
+    u1, _ = _unets()
+    assert offload_models([u1], "model", torch.device("cpu")).mode == "model"
+    with pytest.raises(GuidanceUnavailable, match="'sequential' needs the accelerate package"):
+        offload_models([u1], "sequential", torch.device("cpu"))
 
 
 def test_model_offload_of_one_unet_releases_it_after_each_loss():
     u1, _ = _unets()
     off = offload_models([u1], "model", torch.device("cpu"))
-    assert u1._hf_hook.prev_module_hook is None  # a ring of one
+    assert off.hooks[0].prev is None  # a ring of one
     released = []
     inner = off.hooks[0].offload
     off.hooks[0].offload = lambda: (released.append(True), inner())[1]
