@@ -10,7 +10,7 @@
 #   2. deformer: the CUDA route (cholespy on CUDA tensors) against the CPU route, on Spot;
 #   3. a full-size random-weight IF epoch (8 views at 512² → 224², stage II on, two loss+backward
 #      passes as a run does per epoch) with peak GPU memory, without offload and with
-#      cpu_offload=True (the guidance's accelerate hook ring); --with-sequential adds 'sequential';
+#      cpu_offload=True (the guidance's host-copy hook ring); --with-sequential adds 'sequential';
 #   4. 50 epochs of a real local run (`radmesh run` on Spot with its back selection, target
 #      guidance: everything a text run does except the diffusion models, which step 3 times).
 # Goal on an H100: a 512², 8-view CSD epoch <= 1.0 s; peak <= 24 GB without offload, <= 12 GB with.
