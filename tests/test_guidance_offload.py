@@ -212,8 +212,11 @@ def test_a_tensor_changed_in_place_while_resident_is_copied_back():
     assert torch.equal(host[1], before[1]) and torch.equal(host[2], before[2])
     net(torch.rand(4, 3))  # the next onload brings the edits back to the device
     assert torch.equal(net[0].weight, edited[0]) and torch.equal(net[1].bias, edited[1])
+    frozen, trainable = torch.nn.Linear(2, 2).requires_grad_(False), torch.nn.Linear(2, 2)
+    w = frozen.weight
     with pytest.raises(ConfigError, match="frozen weights only.*2 parameters of Linear require grad"):
-        offload_models([torch.nn.Linear(2, 2)], "model", cpu)
+        offload_models([frozen, trainable], "model", cpu)
+    assert frozen.weight is w and not frozen._forward_pre_hooks  # nothing was hooked
 
 
 def test_model_offload_needs_no_accelerate(monkeypatch):

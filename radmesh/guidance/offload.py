@@ -112,10 +112,7 @@ class HostCopyOffload:
     """
 
     def __init__(self, model: torch.nn.Module, device: torch.device | str) -> None:
-        trainable = sum(1 for p in model.parameters() if p.requires_grad)
-        if trainable:
-            raise ConfigError(f"model offload keeps frozen weights only, but {trainable} parameters of "
-                              f"{type(model).__name__} require grad; call requires_grad_(False) first")
+        _check_frozen(model)
         self.model = model
         self.device = torch.device(device)
         self.prev: HostCopyOffload | None = None
@@ -179,6 +176,14 @@ class HostCopyOffload:
         self.onload()
 
 
+def _check_frozen(model: torch.nn.Module) -> None:
+    """Refuse a model with a parameter that requires grad (``ConfigError``)."""
+    trainable = sum(1 for p in model.parameters() if p.requires_grad)
+    if trainable:
+        raise ConfigError(f"model offload keeps frozen weights only, but {trainable} parameters of "
+                          f"{type(model).__name__} require grad; call requires_grad_(False) first")
+
+
 def _host_copy(t: torch.Tensor, pinned: bool) -> torch.Tensor:
     """``t`` in host memory (pinned if asked), a frozen Parameter again if ``t`` is one; a host
     tensor that needs no pinning is used as is."""
@@ -237,6 +242,8 @@ def offload_models(models: list[Any], mode: str, device: torch.device) -> Offloa
     if mode not in OFFLOAD_MODES:
         raise ConfigError(f"offload mode must be one of {OFFLOAD_MODES}, got {mode!r}")
     if mode == "model":
+        for m in models:  # all refused before any is hooked
+            _check_frozen(m)
         hooks = [HostCopyOffload(m, device) for m in models]
         if len(hooks) > 1:  # a ring: before model k runs, model k-1 (before model 0, the last) leaves
             for k, h in enumerate(hooks):
