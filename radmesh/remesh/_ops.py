@@ -1014,9 +1014,15 @@ def tangential_smooth(w, lam, cos_min):
                 continue
             ox, oy, oz = _fnormal(P, x, y, z)
             ux, uy, uz = _fnormal(Q, x, y, z)
-            on = np.sqrt(ox * ox + oy * oy + oz * oz)
-            un = np.sqrt(ux * ux + uy * uy + uz * uz)
-            if ox * ux + oy * uy + oz * uz <= cos_min * on * un or un == 0.0:
+            dot = ox * ux + oy * uy + oz * uz
+            un2 = ux * ux + uy * uy + uz * uz
+            # the new face is degenerate or turns by more than acos(cos_min) (compared squared: no sqrt)
+            c2 = cos_min * cos_min * (ox * ox + oy * oy + oz * oz) * un2
+            if cos_min >= 0.0:
+                bad = dot <= 0.0 or dot * dot <= c2
+            else:
+                bad = dot < 0.0 and dot * dot >= c2
+            if bad or un2 == 0.0:
                 for j in range(3):
                     w = F[f, j]
                     Q[w, 0] = P[w, 0]
