@@ -40,6 +40,10 @@ _FLIP_QUALITY = FlipRule(passes=4, fix_q=0.5, valence=False)
 #: The target at a selection-border vertex is at least this times its longest fixed border edge (the
 #: edge is then inside the BK band 4/3 of the target).
 _BORDER_GRADE = 0.75
+#: The kernels skip deleted slots and keep their relative order, so compacting changes nothing but the
+#: scan length: it runs once collapses have freed this fraction of the vertex slots (assemble compacts
+#: the output).
+_HOLES = 0.25
 #: Finally, faces below this quality are repaired by flips and vertex moves (at most this many sweeps).
 _SLIVER_Q = 0.5
 _SLIVER_ROUNDS = 8
@@ -286,13 +290,16 @@ def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndar
     w = _work(V, F, opp0, vhe, val, vb, sel, lock, Lv, vface, bout, capV, capF, max(32, 2 * int(val.max())))
     surf = Surface(V, F, opp0, vstart, vfaces, bprev, bnext)
 
+    holes = 0  # vertex slots freed by collapses since the last compact
     for _it in range(iterations):
         while refine_long_edges(w, SPLIT_ABOVE)[0] != 0:
             w = _grow(w)  # too small for all the splits (nothing changed yet)
         while split_long_edges(w, SPLIT_ABOVE, True)[0] != 0:
             w = _grow(w)  # the arrays are full: the split resumes where it stopped
-        collapse_short_edges(w, _COLLAPSE)
-        compact(w)
+        holes += collapse_short_edges(w, _COLLAPSE)
+        if holes > _HOLES * w.cnt[0]:
+            compact(w)
+            holes = 0
         flip_valences(w, _FLIP)
         if smooth:
             for _s in range(_RELAX_SWEEPS):
@@ -302,7 +309,6 @@ def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndar
     # vertices are final (on the input surface); remove the very short edges projection can leave by
     # collapsing them onto an endpoint (no vertex moves), then flip what is still flat
     collapse_short_edges(w, _CLEANUP)
-    compact(w)
     flip_valences(w, _FLIP_QUALITY)
     remove_slivers(w, surf, _SLIVER_Q, _SLIVER_ROUNDS)
     Vo, Fo, So, vo, fo, bf, bo = assemble(w, F)
