@@ -5,6 +5,7 @@ Every batch run is compared with a plain ``radmesh run`` of the same settings, b
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -60,10 +61,17 @@ def inputs(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def ray_local():
+def workers_hf_home(tmp_path_factory):
+    """The Hugging Face home of the test Ray's workers (their prompt-embedding cache lives there)."""
+    return tmp_path_factory.mktemp("workers-hf")
+
+
+@pytest.fixture(scope="module")
+def ray_local(workers_hf_home):
     import ray
 
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
+             runtime_env={"env_vars": {"HF_HOME": str(workers_hf_home), "HF_HUB_OFFLINE": "1"}})
     try:
         yield ray
     finally:
@@ -234,19 +242,108 @@ def test_no_shared_fs_brings_every_run_folder_back(inputs, ray_local, tmp_path):
     opts = BatchOptions(out=tmp_path / "home", shared_fs=False, scratch=tmp_path / "worker", quiet=True)
     report = run_batch(jobs, opts)
     assert report.counts["done"] == 2
-    scratch = sweep_scratch(opts)
+    # each folder came home whole (the files the worker had, byte for byte) and the worker's copy is gone
     for j in jobs:
-        home, far = tmp_path / "home" / j.id, scratch / j.id
-        files = sorted(str(p.relative_to(far)) for p in far.rglob("*") if p.is_file() and p.name != ".lock")
-        assert "final.ply" in files and any(f.startswith("snapshots/") for f in files)
-        assert sorted(str(p.relative_to(home)) for p in home.rglob("*") if p.is_file()) == files
+        home, rec = tmp_path / "home" / j.id, report.runs[j.id]
+        files = sorted(str(p.relative_to(home)) for p in home.rglob("*") if p.is_file() and p.name != ".lock")
+        assert "final.ply" in files and "log.csv" in files and any(f.startswith("snapshots/") for f in files)
+        assert sorted(rec["digests"]) == files
         for f in files:
-            assert (home / f).read_bytes() == (far / f).read_bytes(), f
+            assert hashlib.sha256((home / f).read_bytes()).hexdigest() == rec["digests"][f], f
+    assert not sweep_scratch(opts).exists(), list(sweep_scratch(opts).rglob("*"))
     # the runs equal those of the grid on a shared folder
     ref = _plain_run(inputs, tmp_path / "ref", "sphere.obj", "cap.npy", ["optim.lr=0.02"])
     fast = next(j for j in jobs if j.variant == "fast")
     np.testing.assert_array_equal(read_mesh(tmp_path / "home" / fast.id / "final.ply").vertices, ref.vertices)
     assert read_manifest(tmp_path / "home")["runs"][fast.id]["metrics"]["faces"] == len(ref.faces)
+
+
+def _one_job(inputs, tmp_path, epochs):
+    (tmp_path / "jobs.toml").write_text("\n".join([
+        "[[job]]", f'mesh = "{inputs / "sphere.obj"}"', f'selection = "{inputs / "cap.npy"}"',
+        'guidance = "target"', f'target = "{inputs / "target.obj"}"', f"epochs = {epochs}",
+        f"set = {_toml_list(FAST)}"]) + "\n")
+    return load_jobs(tmp_path / "jobs.toml")
+
+
+def _kill_after_snapshot(folder, on_kill=None, seen_in=None):
+    """Start a thread that SIGKILLs the process holding ``folder``'s lock once a remesh snapshot is
+    in ``seen_in`` (default ``folder``), then calls ``on_kill``; returns (thread, stop event, killed
+    pids)."""
+    killed: list[int] = []
+    stop = threading.Event()
+
+    def watch():
+        while not stop.is_set():
+            if any(((seen_in or folder) / "snapshots").glob("rmsh1-epoch*.npz")):
+                holder = read_holder(folder)
+                if holder and holder.get("pid") not in (None, os.getpid()):
+                    os.kill(holder["pid"], signal.SIGKILL)
+                    killed.append(holder["pid"])
+                    if on_kill is not None:
+                        on_kill()
+                    return
+            time.sleep(0.005)
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    return t, stop, killed
+
+
+@pytest.mark.slow
+def test_no_shared_fs_resumes_on_another_node_from_the_drivers_copy(inputs, ray_local, tmp_path):
+    epochs = 18
+    jobs = _one_job(inputs, tmp_path, epochs)
+    jid = jobs[0].id
+    # 1. the run's worker dies and no retry is left: the folder's state as of its last snapshot is home
+    node_a = BatchOptions(out=tmp_path / "home", shared_fs=False, scratch=tmp_path / "node-a", quiet=True,
+                          max_retries=0)
+    home = tmp_path / "home" / jid
+    t, stop, killed = _kill_after_snapshot(sweep_scratch(node_a) / jid, seen_in=home)  # once the copy is home
+    try:
+        first = run_batch(jobs, node_a)
+    finally:
+        stop.set()
+        t.join()
+    assert killed and first.runs[jid]["status"] == "failed" and "worker died" in first.runs[jid]["error"]
+    synced = sorted(p.name for p in (home / "snapshots").glob("*.npz"))
+    assert synced and (home / "config.json").is_file()
+    # 2. the same sweep again, on a node whose scratch has nothing: it resumes from the driver's copy
+    node_b = BatchOptions(out=tmp_path / "home", shared_fs=False, scratch=tmp_path / "node-b", quiet=True)
+    again = run_batch(jobs, node_b)
+    rec = again.runs[jid]
+    assert rec["status"] == "done" and rec["resumed_from"] is not None and rec["resumed_from"] >= 3, rec
+    assert f"resumed at epoch {rec['resumed_from']}/{epochs}" in (tmp_path / "home" / "batch.log").read_text()
+    ref = _plain_run(inputs, tmp_path / "ref", "sphere.obj", "cap.npy", [], epochs=epochs)
+    got = read_mesh(home / "final.ply")
+    np.testing.assert_array_equal(got.vertices, ref.vertices)
+    np.testing.assert_array_equal(got.faces, ref.faces)
+    assert len((home / "log.csv").read_text().strip().splitlines()) == epochs + 1
+
+
+@pytest.mark.slow
+def test_no_shared_fs_retry_resumes_from_the_synced_copy_when_the_node_lost_it(inputs, ray_local, tmp_path):
+    import shutil
+
+    epochs = 18
+    jobs = _one_job(inputs, tmp_path, epochs)
+    jid = jobs[0].id
+    opts = BatchOptions(out=tmp_path / "home", shared_fs=False, scratch=tmp_path / "node", quiet=True)
+    far = sweep_scratch(opts) / jid
+    # the worker dies once its second snapshot is synced, and its scratch copy goes with it, as on a
+    # node that is gone
+    t, stop, killed = _kill_after_snapshot(far, on_kill=lambda: shutil.rmtree(far, ignore_errors=True),
+                                           seen_in=tmp_path / "home" / jid)
+    try:
+        report = run_batch(jobs, opts)
+    finally:
+        stop.set()
+        t.join()
+    rec = report.runs[jid]
+    assert killed and rec["status"] == "done" and rec["pid"] != killed[0], rec
+    assert rec["resumed_from"] is not None and rec["resumed_from"] >= 3, rec
+    ref = _plain_run(inputs, tmp_path / "ref", "sphere.obj", "cap.npy", [], epochs=epochs)
+    np.testing.assert_array_equal(read_mesh(tmp_path / "home" / jid / "final.ply").vertices, ref.vertices)
 
 
 @pytest.mark.slow
@@ -311,6 +408,43 @@ def test_jobs_file_errors_name_the_job(inputs, tmp_path, capsys):
     assert main(["batch", str(tmp_path / "j.toml"), "--check"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "job 1: unknown key 'colour'" in err
+
+
+def test_jobs_name_the_papers_ablations(inputs, tmp_path):
+    import argparse
+
+    from radmesh.cli import _build_config, _run_parser
+
+    run_parser = argparse.ArgumentParser()
+    _run_parser(run_parser.add_subparsers(dest="cmd"))
+
+    sphere, cap, target = (json.dumps(str(inputs / n)) for n in ("sphere.obj", "cap.npy", "target.obj"))
+    (tmp_path / "j.toml").write_text("\n".join([
+        "[grid]", f"meshes = [{{ mesh = {sphere}, selection = {cap} }}]", 'guidance = "target"', f"target = {target}",
+        "[grid.variants]", "base = []", 'no_scale = { ablation = "no_scale" }',
+        'both = { ablation = "remesh_once", set = ["deform.lam=40"] }',
+        "[[job]]", f"mesh = {sphere}", 'guidance = "target"', f"target = {target}", 'ablation = "no_scale"']) + "\n")
+    jobs = load_jobs(tmp_path / "j.toml")
+    assert [(j.variant, j.ablation, j.set) for j in jobs] == [
+        (None, "no_scale", ()), ("base", None, ()), ("no_scale", "no_scale", ()), ("both", "remesh_once", ("deform.lam=40",))]
+    assert len({j.id for j in jobs}) == 4
+    # a job's config is that of `radmesh run --ablation NAME` with the same flags
+    for j in jobs:
+        got = _build_config(j.run_args(), j.selection is not None)
+        argv = ["run", j.mesh, "--guidance", "target", "--target", j.target, "--out", str(tmp_path / "o")]
+        argv += ["--select", j.selection] if j.selection else []
+        argv += ["--ablation", j.ablation] if j.ablation else []
+        for x in j.set:
+            argv += ["--set", x]
+        a = run_parser.parse_args(argv)
+        assert got.to_dict() == _build_config(a, j.selection is not None).to_dict(), j.label
+        assert got.ablation == j.ablation
+    (tmp_path / "bad.toml").write_text(f"[[job]]\nmesh = {sphere}\nablation = \"no_scaling\"\n")
+    with pytest.raises(JobsError, match=r"job 1: unknown ablation 'no_scaling' \(the paper's: .*no_scale"):
+        load_jobs(tmp_path / "bad.toml")
+    (tmp_path / "bad.toml").write_text(f"[grid]\nmeshes = [{sphere}]\n[grid.variants]\nx = {{ colour = 1 }}\n")
+    with pytest.raises(JobsError, match=r"\[grid.variants\] x: unknown key 'colour'"):
+        load_jobs(tmp_path / "bad.toml")
 
 
 def test_job_ids_are_stable_and_follow_content(inputs, tmp_path):
@@ -404,3 +538,49 @@ def test_text_guidance_keeps_its_models_for_a_prompt_with_cached_embeddings(tmp_
     with pytest.raises(GuidanceUnavailable):
         cache.get(cfg("a cow with a crown"))
     assert cache.current is None
+
+
+@pytest.mark.slow
+def test_text_sweep_loads_the_text_encoder_once_and_equals_plain_runs(inputs, ray_local, workers_hf_home,
+                                                                       tmp_path, monkeypatch, capsys):
+    require("diffusers", "the [text] extra is not installed")
+    from radmesh.guidance import hub
+    from radmesh.guidance.tiny import make_tiny_if
+
+    model = tmp_path / "tiny-if"  # a local IF stage I with random weights, loaded with from_pretrained
+    make_tiny_if(seed=0, stage2=False)[0].save_pretrained(model)
+    prompts = ["a bumpy sphere", "a sphere with a horn", "a sphere with wings"]
+    sets = [*FAST, f"guidance.stage1_model={model}", "guidance.stage2_schedule=0", "render.resolution=32"]
+    (tmp_path / "jobs.toml").write_text("\n".join([
+        "[grid]", f'meshes = [{{ mesh = "{inputs / "sphere.obj"}", selection = "{inputs / "cap.npy"}" }}]',
+        'guidance = "csd"', "epochs = 3", f"prompts = {_toml_list(prompts)}", f"set = {_toml_list(sets)}"]) + "\n")
+    jobs = load_jobs(tmp_path / "jobs.toml")
+    report = run_batch(jobs, BatchOptions(out=tmp_path / "sweep", quiet=True))
+    assert report.counts == {"done": 3, "failed": 0, "skipped": 0}, report.runs
+    recs = list(report.runs.values())
+    # T5 loaded once, up front, for the three prompts and the negative one; no worker loaded it, and
+    # each worker process built the guidance (loaded the UNet) once, whatever the prompt
+    assert "encode" in report.overhead
+    assert all(r["encoder_loads"] == 0 for r in recs), [r["encoder_loads"] for r in recs]
+    per_pid: dict[int, set] = {}  # the counts are the worker process's own, since it started
+    for r in sorted(recs, key=lambda r: r["started"]):
+        per_pid.setdefault(r["pid"], set()).add(r["guidance_loads"])
+    assert all(len(v) == 1 for v in per_pid.values()), per_pid  # no load after a process's first run
+    assert len(per_pid) < len(recs)  # so some process ran two prompts with one load
+    store = hub.EmbeddingCache(workers_hf_home / "radmesh" / "prompt-embeds")
+    assert store.has_all(str(model), [*prompts, ""])
+    # each run equals a plain `radmesh run`, which encodes its own prompt (in a fresh cache)
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "plain-hf"))
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    for j in jobs[::2]:
+        argv = ["run", str(inputs / "sphere.obj"), "--select", str(inputs / "cap.npy"), "--guidance", "csd",
+                "--prompt", j.prompt, "--epochs", "3", "--out", str(tmp_path / "plain" / j.id), "--quiet",
+                "--threads", "1"]
+        for x in sets:
+            argv += ["--set", x]
+        assert main(argv) == 0
+        ref = read_mesh(tmp_path / "plain" / j.id / "final.ply")
+        got = read_mesh(tmp_path / "sweep" / j.id / "final.ply")
+        np.testing.assert_array_equal(got.vertices, ref.vertices)
+        np.testing.assert_array_equal(got.faces, ref.faces)
+    capsys.readouterr()

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from radmesh.batch.jobs import Job, JobsError, validate_jobs
+from radmesh.batch.progress import ProgressBoard, progress_text
 from radmesh.batch.worker import run_finished
 from radmesh.errors import ConfigError, RadmeshError
 
@@ -154,40 +155,6 @@ def _log(out: Path, job_id: str, text: str) -> None:
             f.write(f"{stamp} {job_id}: {line}\n")
 
 
-# ---------------------------------------------------------------------------------------- progress
-class ProgressBoard:
-    """A Ray actor the workers report to: each job's state, epoch and epochs/s, and events (a resume,
-    an unexpected error), which the driver drains with :meth:`take`."""
-
-    def __init__(self) -> None:
-        self.jobs: dict[str, dict] = {}
-        self.events: list[tuple[str, str]] = []
-
-    def update(self, job_id: str, fields: dict) -> None:
-        self.jobs.setdefault(job_id, {}).update(fields)
-
-    def event(self, job_id: str, text: str) -> None:
-        self.events.append((job_id, text))
-
-    def take(self) -> tuple[dict[str, dict], list[tuple[str, str]]]:
-        ev, self.events = self.events, []
-        return {k: dict(v) for k, v in self.jobs.items()}, ev
-
-
-def _duration(s: float) -> str:
-    if not math.isfinite(s):
-        return "?"
-    s = int(round(s))
-    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else (f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
-
-
-def progress_text(counts: dict[str, int], rate: float, remaining_epochs: float) -> str:
-    """The progress line: ``done 3 · running 2 · failed 0 · queued 5 · 41.2 epochs/s · ETA 12m05s``."""
-    eta = remaining_epochs / rate if rate > 0 else float("inf")
-    return (f"done {counts.get('done', 0)} · running {counts.get('running', 0)} · failed {counts.get('failed', 0)} · "
-            f"queued {counts.get('queued', 0)} · {rate:.1f} epochs/s · ETA {_duration(eta) if remaining_epochs else '0s'}")
-
-
 # ---------------------------------------------------------------------------------------- the sweep
 def _ray_init(ray: Any, opts: BatchOptions) -> bool:
     """Start or join Ray; True when this call started it (and should shut it down)."""
@@ -214,16 +181,17 @@ def _probe(specs: list[tuple[str, str, str]]) -> list[str]:
 
     from radmesh.config import RunConfig
     from radmesh.guidance import available_guidance
+    from radmesh.schedule import Schedule
 
     out = []
     cache: dict[tuple, dict] = {}
     for label, kind, cfg_json in specs:
         cfg = RunConfig.from_json(cfg_json)
         g = cfg.guidance
-        key = (g.stage1_model, g.stage2_model, g.sd_model)
+        stage2 = None if Schedule.parse(g.stage2_schedule).is_zero() else g.stage2_model
+        key = (g.stage1_model, stage2, g.sd_model)
         if kind in ("csd", "sds") and key not in cache:
-            cache[key] = available_guidance(stage1_model=g.stage1_model, stage2_model=g.stage2_model,
-                                            sd_model=g.sd_model)
+            cache[key] = available_guidance(stage1_model=g.stage1_model, stage2_model=stage2, sd_model=g.sd_model)
         why = cache[key].get(kind, "ok") if kind in ("csd", "sds") else "ok"
         if why != "ok":
             out.append(f"{label}: guidance {kind!r} cannot run on the workers: {why}")
@@ -253,6 +221,67 @@ def _check_on_workers(ray: Any, jobs: list[Job], checked: Any, opts: BatchOption
                                f"({opts.cpus_per_run} CPUs, {gpus} GPUs per run)") from None
     if errors:
         raise JobsError("; ".join(errors))
+
+
+def _encode(groups: list[tuple[str, str, str, list[str]]]) -> list[list[Any]]:
+    """On a worker: the prompt embeddings of each group (kind, model, run config JSON, texts), each
+    group's text encoder loaded once (see ``radmesh.guidance.encode_prompts``), with the device
+    and dtype the group's runs resolve on that worker."""
+    from radmesh.config import RunConfig
+    from radmesh.guidance import encode_prompts
+
+    out = []
+    for kind, model, cfg_json, texts in groups:
+        o = RunConfig.from_json(cfg_json).guidance_options()
+        out.append(encode_prompts(kind, model, texts, device=o["device"], dtype=o["dtype"],
+                                  cache_dir=o.get("cache_dir")))
+    return out
+
+
+def _text_jobs(jobs: list[Job], checked: Any) -> dict[str, tuple[tuple[str, str, str, str], str, list[str]]]:
+    """Job id → (group, run config JSON, texts) of each text-guided job: ``group`` is (kind,
+    model key, dtype, device), the settings one text-encoder load serves; ``texts`` its prompt and
+    negative prompt."""
+    from radmesh.cli import _build_config
+
+    out = {}
+    for j in jobs:
+        if checked.kinds.get(j.id) not in ("csd", "sds") or j.id in checked.doomed:
+            continue
+        cfg = _build_config(j.run_args(), j.selection is not None)
+        g = cfg.guidance
+        model = g.stage1_model if g.kind == "csd" else g.sd_model
+        out[j.id] = ((g.kind, model, g.dtype, cfg.device), cfg.to_json(),
+                     list(dict.fromkeys([g.prompt or "", g.negative_prompt or ""])))
+    return out
+
+
+def _encode_prompts(ray: Any, jobs: list[Job], checked: Any, opts: BatchOptions, gpus: float,
+                    overhead: dict[str, float]) -> dict[str, list]:
+    """Encode every prompt of the sweep's text-guided jobs in one Ray task (one text-encoder load
+    per model, not one per prompt and worker); job id → [(model key, text, object ref)] for the
+    workers' embedding caches (see ``radmesh.batch.worker``)."""
+    text = _text_jobs(jobs, checked)
+    if not text:
+        return {}
+    t = time.perf_counter()
+    groups: dict[tuple[str, str, str, str], tuple[str, list[str]]] = {}
+    for group, cfg_json, texts in text.values():
+        _, have = groups.setdefault(group, (cfg_json, []))
+        have.extend(x for x in texts if x not in have)
+    plan = [(g[0], g[1], cfg_json, texts) for g, (cfg_json, texts) in groups.items()]
+    task = ray.remote(_encode).options(num_cpus=opts.cpus_per_run, num_gpus=gpus, max_retries=int(opts.max_retries))
+    try:
+        encoded = ray.get(task.remote(plan))
+    except ray.exceptions.RayTaskError as e:
+        cause = getattr(e, "cause", None)
+        if isinstance(cause, RadmeshError):
+            raise BatchUnavailable(f"the sweep's prompts could not be encoded: {cause}") from None
+        raise
+    refs = {(g, x): ray.put(e) for g, (_, texts), embeds in zip(groups, groups.values(), encoded)
+            for x, e in zip(texts, embeds)}
+    overhead["encode"] = time.perf_counter() - t
+    return {jid: [(g[1], x, refs[(g, x)]) for x in texts] for jid, (g, _, texts) in text.items()}
 
 
 def _resources(ray: Any, opts: BatchOptions) -> float:
@@ -312,6 +341,7 @@ def run_batch(jobs: list[Job], options: BatchOptions, *,
         skipped = [j.id for j in jobs if run_finished(out / j.id) is not None]
         todo = [j for j in jobs if j.id not in skipped and j.id not in checked.doomed]
         own = False
+        embeddings: dict[str, list] = {}
         try:
             if todo:
                 t = time.perf_counter()
@@ -321,6 +351,7 @@ def run_batch(jobs: list[Job], options: BatchOptions, *,
                 t = time.perf_counter()
                 _check_on_workers(ray, todo, checked, opts, gpus)
                 overhead["check"] = time.perf_counter() - t
+                embeddings = _encode_prompts(ray, todo, checked, opts, gpus, overhead)
             ids = {j.id for j in jobs}
             for jid, rec in runs.items():  # runs of an earlier jobs file that this one does not list
                 if jid not in ids and rec.get("status") in ("queued", "running"):
@@ -337,7 +368,7 @@ def run_batch(jobs: list[Job], options: BatchOptions, *,
                 runs[j.id].update(status="queued", error=None)
             write_manifest(out, manifest)
             if todo:
-                _sweep(ray, todo, opts, gpus, manifest, monitor, overhead, checked.epochs)
+                _sweep(ray, todo, opts, gpus, manifest, monitor, overhead, checked.epochs, embeddings)
         finally:
             if own:
                 ray.shutdown()
@@ -355,10 +386,11 @@ def run_batch(jobs: list[Job], options: BatchOptions, *,
 
 
 def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest: dict,
-           monitor: Callable | None, overhead: dict[str, float], epochs: dict[str, int]) -> None:
+           monitor: Callable | None, overhead: dict[str, float], epochs: dict[str, int],
+           embeddings: dict[str, list]) -> None:
     from tqdm import tqdm
 
-    from radmesh.batch.worker import execute, unpack_folder
+    from radmesh.batch.worker import execute, folder_digests, has_snapshot, pack_folder, unpack_folder
 
     out = Path(opts.out)
     runs = manifest["runs"]
@@ -371,10 +403,14 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
     totals: dict[str, int] = {j.id: epochs.get(j.id, 0) for j in todo}
     t_submit = time.perf_counter()
     for j in todo:
+        home = None
+        if not opts.shared_fs and has_snapshot(out / j.id):  # an unfinished run of an earlier sweep
+            home = ray.put(pack_folder(out / j.id))
         spec = {"job": j.to_dict(), "out": str(out.resolve()), "shared_fs": opts.shared_fs,
                 "scratch": str(Path(opts.scratch) / _sweep_key(out)), "threads": threads,
-                "inputs": None if opts.shared_fs else _inputs(ray, j, refs), "vqa": opts.vqa,
-                "eval_device": opts.eval_device, "board": board}
+                "inputs": None if opts.shared_fs else _inputs(ray, j, refs), "home": home,
+                "embeddings": embeddings.get(j.id), "vqa": opts.vqa, "eval_device": opts.eval_device,
+                "board": board}
         pending[task.remote(spec)] = j
         runs[j.id]["attempts"] = int(runs[j.id].get("attempts", 0)) + 1
     overhead["submit"] = time.perf_counter() - t_submit
@@ -382,16 +418,25 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
     done_n = failed_n = 0
     copy_s = 0.0
     pids: dict[str, set] = {}
+    nodes: set[str] = set()
+    delivered: set[str] = set()
     dirty = False
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=opts.poll)
-            states, events = ray.get(board.take.remote())
+            states, events, synced = ray.get(board.take.remote())
             for jid, text in events:
                 _log(out, jid, text)
+            t = time.perf_counter()
+            for jid, files in synced.items():
+                if jid not in delivered:  # a late copy of a folder that has come home whole is stale
+                    _write_synced(out / jid, files)
+            copy_s += time.perf_counter() - t
             for jid, st in states.items():
                 if st.get("pid") is not None:
                     pids.setdefault(jid, set()).add(st["pid"])
+                if st.get("node"):
+                    nodes.add(st["node"])
                 if st.get("total"):
                     totals[jid] = int(st["total"])
             for ref in ready:
@@ -399,16 +444,27 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
                 rec = runs[j.id]
                 try:
                     res = ray.get(ref)
+                except ray.exceptions.RayTaskError as e:  # the task body raised (not a death)
+                    res = {"status": "failed", "error": f"{type(e.cause).__name__}: {e.cause}"
+                           if isinstance(e.cause, BaseException) else str(e).splitlines()[-1]}
                 except ray.exceptions.RayError as e:
                     n = len(pids.get(j.id, ())) or 1
                     res = {"status": "failed", "error": f"its worker died {n} time(s) and --max-retries "
                                                         f"{opts.max_retries} are used up: {str(e).splitlines()[0]}"}
                 archive = res.pop("archive", None)
+                digests = res.get("digests")
+                if res.get("node"):
+                    nodes.add(res["node"])
                 if archive is not None:
                     t = time.perf_counter()
+                    delivered.add(j.id)
+                    board.forget.remote(j.id)
                     try:
                         unpack_folder(archive, out / j.id)
+                        if digests is not None and folder_digests(out / j.id) != digests:
+                            raise OSError(0, "its files differ from the worker's after the copy")
                     except OSError as e:
+                        delivered.discard(j.id)
                         res.update(status="failed", error=f"the finished run could not be written to {out / j.id}: "
                                                           f"{e.strerror or e} (it is still in the worker's scratch "
                                                           "folder; run the sweep again to fetch it)")
@@ -445,6 +501,60 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
             ray.cancel(ref, force=True)
         ray.kill(board)
         overhead["copy_back"] = copy_s
+    if not opts.shared_fs:
+        t = time.perf_counter()
+        done = [jid for jid, rec in runs.items() if rec.get("status") == "done" and run_finished(out / jid)]
+        _clean_scratch(ray, nodes, str(Path(opts.scratch) / _sweep_key(out)), done)
+        overhead["clean"] = time.perf_counter() - t
+
+
+def _write_synced(folder: Path, files: dict[str, bytes | None]) -> None:
+    """Apply a worker's synced changes (relative path → bytes, None: removed) to ``folder``."""
+    from radmesh.atomic import atomic_write_bytes
+
+    for rel, data in files.items():
+        parts = Path(rel).parts
+        if not parts or Path(rel).is_absolute() or ".." in parts:
+            continue
+        if data is None:
+            (folder / rel).unlink(missing_ok=True)
+        else:
+            atomic_write_bytes(folder / rel, data)
+
+
+def _remove_scratch(scratch: str, job_ids: list[str]) -> int:
+    """On a worker's node: remove the sweep's copies of the given (finished, delivered) run
+    folders and its input files, and the sweep's scratch folder once it is empty; the number of
+    run folders removed."""
+    import shutil
+
+    root = Path(scratch)
+    n = 0
+    for jid in job_ids:
+        if (root / jid).is_dir():
+            shutil.rmtree(root / jid, ignore_errors=True)
+            n += 1
+    shutil.rmtree(root / "inputs", ignore_errors=True)
+    try:
+        root.rmdir()
+    except OSError:  # not empty (an unfinished run stays for the next sweep) or already gone
+        pass
+    return n
+
+
+def _clean_scratch(ray: Any, nodes: set[str], scratch: str, done: list[str]) -> None:
+    """Without a shared filesystem, once the finished run folders are home: clear them from the
+    scratch folder of every node that ran a job of the sweep."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    alive = {n["NodeID"] for n in ray.nodes() if n.get("Alive")}
+    task = ray.remote(_remove_scratch)
+    refs = [task.options(num_cpus=0, max_retries=0, scheduling_strategy=NodeAffinitySchedulingStrategy(
+        node_id=node, soft=False)).remote(scratch, done) for node in sorted(nodes & alive)]
+    try:
+        ray.get(refs, timeout=60)
+    except (ray.exceptions.RayError, ray.exceptions.GetTimeoutError):
+        pass  # a node that went away keeps its copies; nothing at home depends on them
 
 
 def _sweep_key(out: Path) -> str:

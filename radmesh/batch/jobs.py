@@ -25,11 +25,14 @@ Format (TOML; relative paths are relative to the jobs file)::
     [grid.variants]                  # optional: name → list of --set overrides
     base = []
     stiff = ["deform.lam=40"]
+    no_scale = { ablation = "no_scale" }        # a variant may also name one of the paper's ablations
+    both = { ablation = "remesh_once", set = ["deform.lam=40"] }
 
 Job keys are the flags of ``radmesh run``: ``mesh``, ``selection``, ``prompt``, ``negative``,
 ``preset``, ``guidance``, ``target``, ``epochs``, ``seed``, ``device``, ``config`` (a TOML/JSON run
-config) and ``set`` (a list of ``FIELD=VALUE`` overrides). A job's run is exactly what
-``radmesh run`` does with the same settings.
+config), ``ablation`` (one of the paper's ablations, ``radmesh run --ablation``) and ``set`` (a list
+of ``FIELD=VALUE`` overrides). A job's run is exactly what ``radmesh run`` does with the same
+settings.
 
 Example
 -------
@@ -53,14 +56,16 @@ from radmesh.errors import ConfigError, MeshError, RadmeshError
 
 #: Keys of a ``[[job]]`` entry (and of ``[defaults]``).
 JOB_KEYS = ("name", "mesh", "selection", "prompt", "negative", "preset", "guidance", "target", "epochs",
-            "seed", "device", "config", "set")
+            "seed", "device", "config", "ablation", "set")
+#: Keys of a ``[grid.variants]`` entry written as a table.
+VARIANT_KEYS = ("ablation", "set")
 #: Keys of one ``[grid].meshes`` entry given as a table.
 MESH_KEYS = ("mesh", "selection", "target", "name")
 #: Keys of ``[grid]`` besides the job keys it shares with every grid job.
 GRID_KEYS = ("meshes", "prompts", "seeds", "variants")
 _GRID_SHARED = tuple(k for k in JOB_KEYS if k not in ("name", "mesh", "selection", "prompt", "seed"))
 _PATH_KEYS = ("mesh", "selection", "target", "config")
-_STR_KEYS = ("name", "prompt", "negative", "preset", "guidance", "device")
+_STR_KEYS = ("name", "prompt", "negative", "preset", "guidance", "device", "ablation")
 _INT_KEYS = ("epochs", "seed")
 
 
@@ -89,6 +94,7 @@ class Job:
     seed: int | None = None
     device: str | None = None
     config: str | None = None
+    ablation: str | None = None
     set: tuple[str, ...] = ()
     name: str | None = None
     variant: str | None = None
@@ -108,7 +114,7 @@ class Job:
             mesh=mesh or self.mesh, select=select or self.selection, preset=self.preset,
             config=config or self.config, prompt=self.prompt, negative=self.negative, guidance=self.guidance,
             target=target or self.target, epochs=self.epochs, seed=self.seed, device=self.device,
-            overrides=list(self.set))
+            ablation=self.ablation, overrides=list(self.set))
 
     def files(self) -> dict[str, str]:
         """The job's input files: key (mesh, selection, target, config) → absolute path."""
@@ -143,6 +149,8 @@ def job_id(job: Job) -> str:
     content: dict[str, Any] = {k: getattr(job, k) for k in ("prompt", "negative", "preset", "guidance",
                                                             "epochs", "seed", "device")}
     content["set"] = list(job.set)
+    if job.ablation is not None:  # absent otherwise, so ids from before the key existed stay the same
+        content["ablation"] = job.ablation
     for k, p in job.files().items():
         content[k] = file_digest(p)
     digest = hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:10]
@@ -161,6 +169,12 @@ def _typed(d: dict[str, Any], where: str, allowed: tuple[str, ...], errors: list
             if not isinstance(v, str) or not v:
                 errors.append(f"{where}: {k!r} must be a non-empty string, got {v!r}")
                 continue
+            if k == "ablation":
+                from radmesh.config import ABLATIONS
+
+                if v not in ABLATIONS:
+                    errors.append(f"{where}: unknown ablation {v!r} (the paper's: {', '.join(sorted(ABLATIONS))})")
+                    continue
         elif k in _INT_KEYS:
             if isinstance(v, bool) or not isinstance(v, int):
                 errors.append(f"{where}: {k!r} must be an integer, got {v!r}")
@@ -254,8 +268,8 @@ def _expand_grid(grid: Any, defaults: dict[str, Any], errors: list[str]) -> list
         variants = {None: []}
     vsets = {}
     for name, ov in variants.items():
-        t = _typed({"set": ov}, f"[grid.variants] {name}", ("set",), errors)
-        vsets[name] = t.get("set", ())
+        where = f"[grid.variants] {name}"
+        vsets[name] = _typed(ov if isinstance(ov, dict) else {"set": ov}, where, VARIANT_KEYS, errors)
     out = []
     n = 0
     for m in mesh_entries:
@@ -264,7 +278,7 @@ def _expand_grid(grid: Any, defaults: dict[str, Any], errors: list[str]) -> list
                 for vname, vset in vsets.items():
                     n += 1
                     extra = {k: v for k, v in (("prompt", prompt), ("seed", seed)) if v is not None}
-                    d = _merge(defaults, shared, m, extra, {"set": vset})
+                    d = _merge(defaults, shared, m, extra, vset)
                     out.append((f"[grid] job {n}", vname, d))
     return out
 

@@ -108,10 +108,12 @@ def make_guidance(kind: str, **options: Any) -> Guidance:
     return build_sds(**opts)
 
 
-def available_guidance(*, stage1_model: str = "DeepFloyd/IF-I-XL-v1.0", stage2_model: str = "DeepFloyd/IF-II-L-v1.0",
+def available_guidance(*, stage1_model: str = "DeepFloyd/IF-I-XL-v1.0",
+                       stage2_model: str | None = "DeepFloyd/IF-II-L-v1.0",
                        sd_model: str = "stabilityai/stable-diffusion-2-1-base") -> dict[str, str]:
     """Every kind → ``"ok"`` or why it cannot run here. Checks imports and the local HF cache only
-    (never the network).
+    (never the network). ``stage2_model=None``: CSD without stage II (``stage2_schedule = "0"``),
+    which needs stage I only.
 
     Example
     -------
@@ -127,7 +129,7 @@ def available_guidance(*, stage1_model: str = "DeepFloyd/IF-I-XL-v1.0", stage2_m
         hub.require_text_extra()
     except Exception as e:  # noqa: BLE001
         text_problem = str(e)
-    for kind, repos in (("csd", [stage1_model, stage2_model]), ("sds", [sd_model])):
+    for kind, repos in (("csd", [r for r in (stage1_model, stage2_model) if r]), ("sds", [sd_model])):
         if text_problem:
             out[kind] = text_problem
             continue
@@ -148,4 +150,12 @@ def available_guidance(*, stage1_model: str = "DeepFloyd/IF-I-XL-v1.0", stage2_m
     return out
 
 
-__all__ = ["Guidance", "KINDS", "OPTION_NAMES", "available_guidance", "make_guidance"]
+def encode_prompts(kind: str, model: str, texts: list[str], **options: Any) -> Any:
+    """Prompt embeddings of many texts with one text-encoder load; see
+    :func:`radmesh.guidance.encode.encode_prompts`."""
+    from radmesh.guidance.encode import encode_prompts as encode
+
+    return encode(kind, model, texts, **options)
+
+
+__all__ = ["Guidance", "KINDS", "OPTION_NAMES", "available_guidance", "encode_prompts", "make_guidance"]
