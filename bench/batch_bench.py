@@ -2,15 +2,20 @@
 
 8 small target-guided runs (an icosphere growing a bump on its cap, 4 seeds × 2 variants). The
 peer is the sequential loop a user would write: the runs one after the other in one process with
-one torch thread, each followed by the same evaluation the batch does. Then the sweep on a local
-Ray with 2 workers of 1 CPU (and 1 thread) each, with a shared folder and with ``--no-shared-fs``.
+one torch thread (torch already imported), each followed by the same evaluation the batch does.
+Then the sweep on a local Ray with 2 workers of 1 CPU (and 1 thread) each, with a shared folder
+and with ``--no-shared-fs``; its wall time includes starting and stopping Ray.
 
-Overhead per run = (2 × sweep wall − Σ the workers' task times) / runs: what the sweep spends on
-top of the work its two workers do (scheduling, idle slots, the driver's polling), plus Ray's
-start-up, the worker check and the copy-back reported on their own. Goal: batch wall
-≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead per run.
+Overhead per run = (2 × sweep wall − Σ the sequential runs' times) / runs: the core-seconds the
+sweep spends on top of the same work done sequentially, Ray's start-up and shut-down included,
+with its parts reported on their own: start-up and shut-down (both cores idle), warm-up (a worker
+process's first run imports torch and loads the kernels: its extra time over its later runs), the
+copy-back (without a shared filesystem: syncing snapshots, packing, unpacking, cleaning up) and
+scheduling (the rest: idle slots, the driver's polling, Ray's own processes). Ray's start-up and shut-down and the warm-ups are the same
+whatever the runs' length, so the wall-time ratio depends on it: ``--epochs`` sets it. Goal: batch
+wall ≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead per run.
 
-    python bench/batch_bench.py [--runs 8] [--epochs 40] [--resolution 64] [--views 4]
+    python bench/batch_bench.py [--runs 8] [--epochs 60] [--resolution 128] [--views 8]
 """
 
 from __future__ import annotations
@@ -79,19 +84,28 @@ def _sweep(jobs, out: Path, shared: bool, scratch: Path):
     try:
         rep = run_batch(jobs, BatchOptions(out=out, cpus_per_run=1, shared_fs=shared, scratch=scratch, quiet=True))
     finally:
+        t = time.perf_counter()
         ray.shutdown()
+        stop = time.perf_counter() - t
     wall = time.perf_counter() - t0
-    tasks = [r["timings"]["total"] for r in rep.runs.values()]
     assert rep.counts["done"] == len(jobs), rep.counts
-    return wall, start, rep, tasks
+    return wall, start, stop, rep
+
+
+def _warm_up(rep) -> float:
+    """Σ over worker processes of (its first run's time − the mean of its later runs)."""
+    by_pid: dict[int, list[float]] = {}
+    for r in sorted(rep.runs.values(), key=lambda r: r["started"]):
+        by_pid.setdefault(r["pid"], []).append(r["timings"]["total"])
+    return sum(t[0] - float(np.mean(t[1:])) for t in by_pid.values() if len(t) > 1)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=8)
-    ap.add_argument("--epochs", type=int, default=40)
-    ap.add_argument("--resolution", type=int, default=64)
-    ap.add_argument("--views", type=int, default=4)
+    ap.add_argument("--epochs", type=int, default=60)
+    ap.add_argument("--resolution", type=int, default=128)
+    ap.add_argument("--views", type=int, default=8)
     a = ap.parse_args()
 
     from radmesh.batch import load_jobs
@@ -108,28 +122,32 @@ def main() -> None:
                     "--set", "render.resolution=16", "--set", "render.views=1", "--set", "device=cpu",
                     "--out", str(tmp / "warm-up")], check=True, stdout=subprocess.DEVNULL)
     seq, each = _sequential(jobs, tmp / "sequential")
-    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each)), None, None, None, None)]
+    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 6]
     for shared in (True, False):
-        wall, start, rep, tasks = _sweep(jobs, tmp / ("shared" if shared else "home"), shared, tmp / "scratch")
-        sched = (2 * (wall - start) - sum(tasks)) / n
-        copy = (rep.overhead.get("copy_back", 0.0) + sum(r["timings"].get("pack", 0.0) for r in rep.runs.values())) / n
+        wall, start, stop, rep = _sweep(jobs, tmp / ("shared" if shared else "home"), shared, tmp / "scratch")
+        tasks = [r["timings"]["total"] for r in rep.runs.values()]
+        over = (2 * wall - sum(each)) / n
+        warm = _warm_up(rep) / n
+        copy = (rep.overhead.get("copy_back", 0.0) + rep.overhead.get("clean", 0.0)
+                + sum(r["timings"].get("pack", 0.0) + r["timings"].get("restore", 0.0) for r in rep.runs.values())) / n
+        sched = over - 2 * (start + stop) / n - warm - (0.0 if shared else copy)
         rows.append((f"radmesh batch, 2 workers × 1 CPU{'' if shared else ', --no-shared-fs'}", wall,
-                     float(np.mean(tasks)), start, rep.overhead.get("check", 0.0), sched, None if shared else copy))
+                     float(np.mean(tasks)), start, stop, warm, sched, None if shared else copy, over))
     print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}²; "
           f"sequential per run {np.mean(each):.2f} s (first {each[0]:.2f} s)")
     print()
-    print("| mode | wall (s) | × sequential | run + eval, mean (s) | Ray start-up (s) | worker check (s) | "
-          "scheduling / run (s) | copy-back / run (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
-    for name, wall, task, start, check, sched, copy in rows:
+    print("| mode | wall (s) | × sequential | run + eval, mean (s) | Ray start-up (s) | Ray shut-down (s) | "
+          "warm-up / run (s) | scheduling / run (s) | copy-back / run (s) | overhead / run (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, wall, task, start, stop, warm, sched, copy, over in rows:
         f = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
-        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {task:.2f} | {f(start)} | {f(check)} | {f(sched)} | "
-              f"{f(copy)} |")
+        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {task:.2f} | {f(start)} | {f(stop)} | {f(warm)} | "
+              f"{f(sched)} | {f(copy)} | {f(over)} |")
     import os
 
     print(f"\nload average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
     print()
-    print("goal: batch wall ≤ 0.60 × sequential; overhead (start-up / runs + scheduling + copy-back) ≤ 2 s per run")
+    print("goal: batch wall ≤ 0.60 × sequential; overhead per run ≤ 2 s")
 
 
 if __name__ == "__main__":

@@ -367,7 +367,7 @@ def test_a_run_larger_than_any_node_is_refused(inputs, ray_local, tmp_path):
 
 # ------------------------------------------------------------------------- no Ray needed below
 def test_progress_line():
-    from radmesh.batch.driver import progress_text
+    from radmesh.batch.progress import progress_text
 
     line = progress_text({"done": 3, "running": 2, "failed": 1, "queued": 4}, 2.5, 450)
     assert line == "done 3 · running 2 · failed 1 · queued 4 · 2.5 epochs/s · ETA 3m00s"
@@ -584,3 +584,46 @@ def test_text_sweep_loads_the_text_encoder_once_and_equals_plain_runs(inputs, ra
         np.testing.assert_array_equal(got.vertices, ref.vertices)
         np.testing.assert_array_equal(got.faces, ref.faces)
     capsys.readouterr()
+
+
+def test_board_mirrors_a_folder_and_the_mirror_sends_only_changes(tmp_path):
+    from radmesh.batch.progress import ProgressBoard
+    from radmesh.batch.worker import FolderMirror, pack_folder, read_archive, write_folder
+
+    run = tmp_path / "run"
+    (run / "snapshots").mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    (run / "snapshots" / "rmsh0-epoch0.npz").write_bytes(b"0" * 10)
+    (run / ".lock").write_text("pid")
+    (run / "x.tmp").write_text("half")
+    m = FolderMirror(run)
+    changed, removed = m.changes()
+    assert sorted(changed) == ["config.json", "snapshots/rmsh0-epoch0.npz"] and removed == []
+    assert m.changes() == ({}, [])  # nothing new
+    (run / "snapshots" / "rmsh1-epoch3.npz").write_bytes(b"1" * 10)
+    os.utime(run / "config.json", ns=(0, 0))  # a rewrite (another mtime) counts as a change
+    (run / "snapshots" / "rmsh0-epoch0.npz").unlink()
+    changed, removed = m.changes()
+    assert sorted(changed) == ["config.json", "snapshots/rmsh1-epoch3.npz"] and removed == ["snapshots/rmsh0-epoch0.npz"]
+
+    board = ProgressBoard()
+    board.sync("j", {"a": b"1", "b": b"2"}, [])
+    board.sync("j", {"b": b"3"}, ["a"])
+    states, events, fresh = board.take()
+    assert board.folder("j") == {"b": b"3"} and fresh == {"j": {"a": None, "b": b"3"}}
+    assert board.take()[2] == {}  # each change is handed to the driver once
+    board.forget("j")
+    assert board.folder("j") == {}
+
+    # a folder written from an archive holds exactly its files; the lock stays; bad names are refused
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / ".lock").write_text("mine")
+    (other / "stale.csv").write_text("old")
+    write_folder(other, read_archive(pack_folder(run)))
+    assert sorted(str(p.relative_to(other)) for p in other.rglob("*") if p.is_file()) == [
+        ".lock", "config.json", "snapshots/rmsh1-epoch3.npz"]
+    assert (other / ".lock").read_text() == "mine"
+    for bad in ("../escape", "/abs", ".lock"):
+        with pytest.raises(ValueError, match="not a run-folder file name"):
+            write_folder(other, {bad: b"x"})

@@ -569,5 +569,5 @@ def sweep_scratch(opts: BatchOptions) -> Path:
     return Path(opts.scratch) / _sweep_key(Path(opts.out))
 
 
-__all__ = ["BatchOptions", "BatchReport", "BatchUnavailable", "ProgressBoard", "progress_text", "read_manifest",
+__all__ = ["BatchOptions", "BatchReport", "BatchUnavailable", "read_manifest",
            "require_ray", "run_batch", "sweep_scratch", "write_manifest"]
