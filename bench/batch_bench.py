@@ -1,12 +1,14 @@
 """``radmesh batch`` against running the same jobs one after the other, on this machine.
 
 8 small target-guided runs (an icosphere growing a bump on its cap, 4 seeds × 2 variants). The
-peer is the sequential loop a user would write: the runs one after the other in one process with
-one torch thread (torch already imported), each followed by the same evaluation the batch does.
+peer is the sequential loop a user would write: the runs one after the other in one process (torch
+already imported), each followed by the same evaluation the batch does, measured twice: with one
+thread, the CPU each batch run owns (the like-for-like peer the goal is taken against), and with
+``radmesh run``'s default threads (one torch thread, the renderer's numba loops on every core).
 Then the sweep on a local Ray with 2 workers of 1 CPU (and 1 thread) each, with a shared folder
 and with ``--no-shared-fs``; its wall time includes starting and stopping Ray.
 
-Overhead per run = (2 × sweep wall − Σ the sequential runs' times) / runs: the core-seconds the
+Overhead per run = (2 × sweep wall − Σ the 1-thread sequential runs' times) / runs: the core-seconds the
 sweep spends on top of the same work done sequentially, Ray's start-up and shut-down included,
 with its parts reported on their own: start-up and shut-down (both cores idle), warm-up (a worker
 process's first run imports torch and loads the kernels: its extra time over its later runs), the
@@ -15,7 +17,7 @@ scheduling (the rest: idle slots, the driver's polling, Ray's own processes). Ra
 whatever the runs' length, so the wall-time ratio depends on it: ``--epochs`` sets it. Goal: batch
 wall ≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead per run.
 
-    python bench/batch_bench.py [--runs 8] [--epochs 60] [--resolution 128] [--views 8]
+    python bench/batch_bench.py [--runs 8] [--epochs 200] [--resolution 128] [--views 8]
 """
 
 from __future__ import annotations
@@ -52,15 +54,19 @@ def _inputs(d: Path, runs: int, epochs: int, resolution: int, views: int) -> Pat
     return d / "jobs.toml"
 
 
-def _sequential(jobs, out: Path) -> tuple[float, list[float]]:
+def _sequential(jobs, out: Path, one_thread: bool) -> tuple[float, list[float]]:
+    import numba
     import torch
 
-    from radmesh.batch.worker import evaluate_metrics
+    from radmesh.batch.worker import evaluate_metrics, set_threads
     from radmesh.cli import run_inputs
     from radmesh.guidance import make_guidance
     from radmesh.run import Run
 
     torch.set_num_threads(1)
+    numba.set_num_threads(1 if one_thread else numba.config.NUMBA_NUM_THREADS)
+    if one_thread:
+        set_threads(1)
     t0 = time.perf_counter()
     each = []
     for j in jobs:
@@ -103,7 +109,7 @@ def _warm_up(rep) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=8)
-    ap.add_argument("--epochs", type=int, default=60)
+    ap.add_argument("--epochs", type=int, default=200)
     ap.add_argument("--resolution", type=int, default=128)
     ap.add_argument("--views", type=int, default=8)
     a = ap.parse_args()
@@ -121,8 +127,11 @@ def main() -> None:
                     "--guidance", "target", "--target", jobs[0].target, "--epochs", "2", "--quiet",
                     "--set", "render.resolution=16", "--set", "render.views=1", "--set", "device=cpu",
                     "--out", str(tmp / "warm-up")], check=True, stdout=subprocess.DEVNULL)
-    seq, each = _sequential(jobs, tmp / "sequential")
-    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 6]
+    seq, each = _sequential(jobs, tmp / "sequential", True)
+    seq_default, each_default = _sequential(jobs, tmp / "sequential-default", False)
+    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 6,
+            ("sequential (1 process, `radmesh run`'s default threads)", seq_default, float(np.mean(each_default)))
+            + (None,) * 6]
     for shared in (True, False):
         wall, start, stop, rep = _sweep(jobs, tmp / ("shared" if shared else "home"), shared, tmp / "scratch")
         tasks = [r["timings"]["total"] for r in rep.runs.values()]
@@ -134,20 +143,21 @@ def main() -> None:
         rows.append((f"radmesh batch, 2 workers × 1 CPU{'' if shared else ', --no-shared-fs'}", wall,
                      float(np.mean(tasks)), start, stop, warm, sched, None if shared else copy, over))
     print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}²; "
-          f"sequential per run {np.mean(each):.2f} s (first {each[0]:.2f} s)")
+          f"sequential per run {np.mean(each):.2f} s with 1 thread (first {each[0]:.2f} s), "
+          f"{np.mean(each_default):.2f} s with the default threads")
     print()
-    print("| mode | wall (s) | × sequential | run + eval, mean (s) | Ray start-up (s) | Ray shut-down (s) | "
+    print("| mode | wall (s) | × sequential (1 thread) | × sequential (default threads) | run + eval, mean (s) | Ray start-up (s) | Ray shut-down (s) | "
           "warm-up / run (s) | scheduling / run (s) | copy-back / run (s) | overhead / run (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, wall, task, start, stop, warm, sched, copy, over in rows:
         f = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
-        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {task:.2f} | {f(start)} | {f(stop)} | {f(warm)} | "
+        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {wall / seq_default:.2f} | {task:.2f} | {f(start)} | {f(stop)} | {f(warm)} | "
               f"{f(sched)} | {f(copy)} | {f(over)} |")
     import os
 
     print(f"\nload average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
     print()
-    print("goal: batch wall ≤ 0.60 × sequential; overhead per run ≤ 2 s")
+    print("goal: batch wall ≤ 0.60 × sequential (1 thread); overhead per run ≤ 2 s")
 
 
 if __name__ == "__main__":
