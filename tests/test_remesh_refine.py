@@ -34,11 +34,11 @@ def test_split_after_refine_visits_only_what_refine_changed(monkeypatch):
     sel = V[:, 1] >= np.quantile(V[:, 1], 0.4)
     splits = []
 
-    def both(w, hi, after_refine=False):
+    def both(w, hi, after_refine=False, surf=None):
         assert after_refine
         full = Work(*[a.copy() for a in w])
-        expect = split_long_edges(full, hi, False)
-        got = split_long_edges(w, hi, True)
+        expect = split_long_edges(full, hi, False, surf)
+        got = split_long_edges(w, hi, True, surf)
         assert got == expect
         for name, a, b in zip(Work._fields, w, full):
             if name != "tch":  # the stamps differ by design

@@ -7,8 +7,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from radmesh.remesh._assemble import assemble, input_maps, selected_area_and_lock
-from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, collapse_short_edges, compact, flip_valences,
-                                 refine_long_edges, remove_slivers, split_long_edges, tangential_smooth)
+from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, changed_face_keys, collapse_short_edges, compact,
+                                 flip_valences, refine_long_edges, remove_slivers, reorder, split_long_edges,
+                                 tangential_smooth)
 from radmesh.remesh._project import Surface, interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
 
@@ -44,6 +45,10 @@ _BORDER_GRADE = 0.75
 #: scan length: it runs once collapses have freed this fraction of the vertex slots (assemble compacts
 #: the output).
 _HOLES = 0.25
+#: When the splits of an iteration appended more than this fraction of the faces, the arrays are
+#: reordered along a space-filling curve (see radmesh.remesh._ops.reorder): the new faces otherwise sit
+#: far from their neighbours in memory, and the one-ring walks of every later kernel miss the cache.
+_REORDER = 0.25
 #: Finally, faces below this quality are repaired by flips and vertex moves (at most this many sweeps).
 _SLIVER_Q = 0.5
 _SLIVER_ROUNDS = 8
@@ -292,11 +297,16 @@ def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndar
 
     holes = 0  # vertex slots freed by collapses since the last compact
     for _it in range(iterations):
-        while refine_long_edges(w, SPLIT_ABOVE)[0] != 0:
+        n_slots = int(w.cnt[1])
+        while refine_long_edges(w, SPLIT_ABOVE, surf)[0] != 0:
             w = _grow(w)  # too small for all the splits (nothing changed yet)
-        while split_long_edges(w, SPLIT_ABOVE, True)[0] != 0:
+        while split_long_edges(w, SPLIT_ABOVE, True, surf)[0] != 0:
             w = _grow(w)  # the arrays are full: the split resumes where it stopped
-        holes += collapse_short_edges(w, _COLLAPSE)
+        if int(w.cnt[1]) - n_slots > _REORDER * n_slots:
+            faces, keys = changed_face_keys(w)
+            reorder(w, faces[np.argsort(keys, kind="stable")])
+            holes = 0
+        holes += collapse_short_edges(w, _COLLAPSE, surf)
         if holes > _HOLES * w.cnt[0]:
             compact(w)
             holes = 0

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from radmesh.remesh._project import _point, walk_to_surface
+from radmesh.remesh._project import _point, project_vertex, walk_to_surface
 from radmesh.remesh._topology import nxt, prv
 
 
@@ -200,7 +200,7 @@ def _split(h, w):
     moved[m] = True
     alive[m] = True
     w.vorig[m] = -1
-    vface[m] = vface[a]
+    vface[m] = forig[f0] if forig[f0] >= 0 else vface[a]  # an untouched input face holds m
     vbe[m] = vbe[a] if vb[a] else vbe[b]
     g0 = cnt[1]
     cnt[1] += 1
@@ -264,7 +264,42 @@ def _split(h, w):
 
 
 @njit(nogil=True, cache=True)
-def split_long_edges(w, hi, after_refine=False):
+def _place_new(w, surf, m, a, b):
+    """Put the vertex ``m`` just made at the midpoint of edge (a, b) on the input :class:`Surface`
+    ``surf``, so that its input face is known before the next operation moves it: exactly on the input
+    edge when a and b are unmoved input vertices joined by an input edge, else by
+    :func:`radmesh.remesh._project.project_vertex` from the input face it inherited. Otherwise the
+    projection after smoothing would start from an endpoint's input face, which next to a sharp, thin
+    feature of the input can be on its far side, and land there (a fold)."""
+    if not (w.moved[a] or w.moved[b]):
+        ia = w.vorig[a]
+        ib = w.vorig[b]
+        V0, F0, opp0, vstart = surf.V, surf.F, surf.opp, surf.vstart
+        for k in range(vstart[ia], vstart[ia + 1]):
+            g = surf.vfaces[k]
+            for c in range(3):
+                if F0[g, c] != ib:
+                    continue
+                for j in range(3):
+                    w.bary[m, j] = 0.0
+                ca = 0 if F0[g, 0] == ia else (1 if F0[g, 1] == ia else 2)
+                w.bary[m, ca] = 0.5
+                w.bary[m, c] = 0.5
+                w.vface[m] = g
+                x, y, z = _point(V0, F0, g, w.bary[m, 0], w.bary[m, 1], w.bary[m, 2])
+                w.P[m, 0] = x
+                w.P[m, 1] = y
+                w.P[m, 2] = z
+                if w.vb[m]:
+                    hb = 3 * g + ca if (ca + 1) % 3 == c else 3 * g + c
+                    if opp0[hb] == -1:
+                        w.vbe[m] = hb
+                return
+    project_vertex(w, surf, m)
+
+
+@njit(nogil=True, cache=True)
+def split_long_edges(w, hi, after_refine=False, surf=None):
     """Split (at the midpoint) every eligible edge of the :class:`Work` mesh ``w`` longer than
     ``hi * L_edge`` until none is left.
 
@@ -274,6 +309,9 @@ def split_long_edges(w, hi, after_refine=False):
     ``tch[v] = 1`` on each vertex whose faces it changed: a long eligible edge can only be left in a
     face with such a vertex, so the first pass visits only those (later passes always visit only the
     faces the previous pass changed).
+
+    With ``surf`` (the input :class:`radmesh.remesh._project.Surface`) each new vertex is put on the
+    input surface at once (:func:`_place_new`).
 
     Returns ``(status, n_split)``; status 1 means the arrays are full: grow them and call again, and the
     call resumes exactly where it stopped (so the result does not depend on the initial capacity).
@@ -331,6 +369,8 @@ def split_long_edges(w, hi, after_refine=False):
                         cnt[5] = ns
                         return 1, total + ns
                     _split(h, w)
+                    if surf is not None:
+                        _place_new(w, surf, cnt[0] - 1, a, b)
                     tch[a] = pas + 1
                     tch[b] = pas + 1
                     tch[c] = pas + 1
@@ -405,6 +445,152 @@ def compact(w):
             o = opp[3 * f + c]
             opp[3 * g + c] = -1 if o < 0 else 3 * newf[o // 3] + o % 3
         w.forig[g] = w.forig[f]
+    for f in range(m, nF):
+        F[f, 0] = -1
+    cnt[0] = k
+    cnt[1] = m
+    return k, m
+
+
+@njit(nogil=True, cache=True)
+def _morton3(x, y, z):
+    """Interleave the low 21 bits of three non-negative integers (a Morton / Z-order key)."""
+    k = np.uint64(0)
+    for b in range(21):
+        k |= (np.uint64((x >> b) & 1) << np.uint64(3 * b)) | (np.uint64((y >> b) & 1) << np.uint64(3 * b + 1)) \
+            | (np.uint64((z >> b) & 1) << np.uint64(3 * b + 2))
+    return k
+
+
+@njit(nogil=True, cache=True)
+def changed_face_keys(w):
+    """The changed faces of the :class:`Work` mesh ``w`` (alive, ``forig < 0``) in slot order and the Morton
+    key of each one's centroid on a 2^21 grid over their bounding box: ``(faces (m,) int64, keys (m,)
+    uint64)``, the input of :func:`reorder`."""
+    P, F, forig, cnt = w.P, w.F, w.forig, w.cnt
+    nF = cnt[1]
+    m = 0
+    for f in range(nF):
+        if F[f, 0] >= 0 and forig[f] < 0:
+            m += 1
+    faces = np.empty(m, np.int64)
+    C = np.empty((m, 3))
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    m = 0
+    for f in range(nF):
+        if F[f, 0] >= 0 and forig[f] < 0:
+            faces[m] = f
+            for k in range(3):
+                c = P[F[f, 0], k] + P[F[f, 1], k] + P[F[f, 2], k]
+                C[m, k] = c
+                lo[k] = min(lo[k], c)
+                hi[k] = max(hi[k], c)
+            m += 1
+    keys = np.empty(m, np.uint64)
+    sc = np.empty(3)
+    for k in range(3):
+        sc[k] = 2097151.0 / (hi[k] - lo[k]) if hi[k] > lo[k] else 0.0
+    for j in range(m):
+        keys[j] = _morton3(int((C[j, 0] - lo[0]) * sc[0]), int((C[j, 1] - lo[1]) * sc[1]),
+                           int((C[j, 2] - lo[2]) * sc[2]))
+    return faces, keys
+
+
+@njit(nogil=True, cache=True)
+def reorder(w, changed):
+    """Compact the :class:`Work` mesh ``w`` (like :func:`compact`) into a memory order that keeps
+    neighbours close: the untouched input faces first, in slot order, then the ``changed`` faces (every
+    alive face with ``forig < 0``) in the given order; the input vertices (``vorig >= 0``) first, in slot
+    order, then the new ones in the order the faces first use them.
+
+    The kernels walk one-rings and scan faces in slot order; after a refinement the new faces sit at the
+    end of the arrays, far from their neighbours, and an order along a space-filling curve
+    (:func:`changed_face_keys`) makes those walks cache friendly. Untouched faces and input vertices keep
+    their relative order (the output order of :func:`radmesh.remesh._assemble.assemble` relies on it).
+    Returns the new ``(n_vertices, n_faces)``.
+    """
+    F, opp, vhe, cnt = w.F, w.opp, w.vhe, w.cnt
+    nV = cnt[0]
+    nF = cnt[1]
+    newf = np.full(nF, -1, np.int64)
+    order = np.empty(nF, np.int64)
+    m = 0
+    for f in range(nF):
+        if F[f, 0] >= 0 and w.forig[f] >= 0:
+            newf[f] = m
+            order[m] = f
+            m += 1
+    for j in range(changed.shape[0]):
+        f = changed[j]
+        newf[f] = m
+        order[m] = f
+        m += 1
+    newv = np.full(nV, -1, np.int64)
+    vorder = np.empty(nV, np.int64)
+    k = 0
+    for v in range(nV):
+        if w.alive[v] and w.vorig[v] >= 0:
+            newv[v] = k
+            vorder[k] = v
+            k += 1
+    for j in range(m):
+        f = order[j]
+        for c in range(3):
+            v = F[f, c]
+            if newv[v] < 0:
+                newv[v] = k
+                vorder[k] = v
+                k += 1
+    for v in range(nV):
+        if w.alive[v] and newv[v] < 0:
+            newv[v] = k
+            vorder[k] = v
+            k += 1
+    # vertices (scratch arrays mark, tch, Q, W are not carried: every kernel resets what it reads)
+    P = w.P[:nV].copy()
+    bary = w.bary[:nV].copy()
+    val = w.val[:nV].copy()
+    vb = w.vb[:nV].copy()
+    sel = w.sel[:nV].copy()
+    lock = w.lock[:nV].copy()
+    Lv = w.Lv[:nV].copy()
+    vface = w.vface[:nV].copy()
+    vbe = w.vbe[:nV].copy()
+    moved = w.moved[:nV].copy()
+    vorig = w.vorig[:nV].copy()
+    he = vhe[:nV].copy()
+    for j in range(k):
+        v = vorder[j]
+        for c in range(3):
+            w.P[j, c] = P[v, c]
+            w.bary[j, c] = bary[v, c]
+        w.val[j] = val[v]
+        w.vb[j] = vb[v]
+        w.sel[j] = sel[v]
+        w.lock[j] = lock[v]
+        w.Lv[j] = Lv[v]
+        w.vface[j] = vface[v]
+        w.vbe[j] = vbe[v]
+        w.moved[j] = moved[v]
+        w.alive[j] = True
+        w.vorig[j] = vorig[v]
+        h = he[v]
+        vhe[j] = -1 if h < 0 else 3 * newf[h // 3] + h % 3
+    for v in range(k, nV):
+        w.alive[v] = False
+        vhe[v] = -1
+    # faces
+    F0 = F[:nF].copy()
+    opp0 = opp[:3 * nF].copy()
+    forig = w.forig[:nF].copy()
+    for g in range(m):
+        f = order[g]
+        for c in range(3):
+            F[g, c] = newv[F0[f, c]]
+            o = opp0[3 * f + c]
+            opp[3 * g + c] = -1 if o < 0 else 3 * newf[o // 3] + o % 3
+        w.forig[g] = forig[f]
     for f in range(m, nF):
         F[f, 0] = -1
     cnt[0] = k
@@ -494,7 +680,7 @@ def _normals_ok(p, f0, f1, Le2, cos_min, P, F, fb, n):
     return True
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _collapse_ok(r, s, p, smove, c, d, bedge, f0, f1, Le2, cos_min, w):
     """Link condition, new edge lengths and face-normal turns for collapsing r into s at ``p``."""
     P, F, opp, vhe, mark, cnt, buf, buf2 = w.P, w.F, w.opp, w.vhe, w.mark, w.cnt, w.buf, w.buf2
@@ -550,7 +736,7 @@ def _collapse_ok(r, s, p, smove, c, d, bedge, f0, f1, Le2, cos_min, w):
 
 
 @njit(nogil=True, cache=True)
-def _try_collapse(h, w, rule):
+def _try_collapse(h, w, rule, surf):
     P, F, opp, vhe, val, vb, lock, Lv = w.P, w.F, w.opp, w.vhe, w.val, w.vb, w.lock, w.Lv
     moved, forig, alive, buf = w.moved, w.forig, w.alive, w.buf
     maxval = (buf.shape[0] - 16) // 2
@@ -597,7 +783,7 @@ def _try_collapse(h, w, rule):
         if not pa and not pb and rule.midpoint:
             if attempt == 1:
                 break
-            # keep the older vertex (smaller slot) so input vertices survive where they can
+            # keep the smaller slot: input vertices come first, so they survive where they can
             s = min(a, b)
             r = max(a, b)
             px = 0.5 * (P[a, 0] + P[b, 0])
@@ -657,6 +843,8 @@ def _try_collapse(h, w, rule):
         P[s, 1] = py
         P[s, 2] = pz
         moved[s] = True
+        if surf is not None:
+            project_vertex(w, surf, s)
     vb[s] = vb[s] or vb[r]
     alive[r] = False
     vhe[r] = -1
@@ -671,7 +859,7 @@ def _try_collapse(h, w, rule):
 
 
 @njit(nogil=True, cache=True)
-def collapse_short_edges(w, rule):
+def collapse_short_edges(w, rule, surf=None):
     """Collapse eligible edges of the :class:`Work` mesh ``w`` shorter than ``rule.below * L_edge``;
     return the number of collapses.
 
@@ -679,7 +867,8 @@ def collapse_short_edges(w, rule):
     face normal by more than ``acos(rule.cos_min)``, break the link condition (non-manifold result) or
     leave a vertex of valence < 3. Locked and boundary vertices keep their position (a boundary edge
     collapses to its midpoint). With ``rule.midpoint`` False the survivor always keeps its position (no
-    re-projection needed). ``rule`` is a :class:`CollapseRule`.
+    re-projection needed); with ``surf`` (the input :class:`radmesh.remesh._project.Surface`) a survivor
+    placed at a midpoint is projected onto the input surface at once. ``rule`` is a :class:`CollapseRule`.
     """
     P, F, opp, vhe, sel, Lv = w.P, w.F, w.opp, w.vhe, w.sel, w.Lv
     alive, cnt, tch, buf = w.alive, w.cnt, w.tch, w.buf
@@ -707,7 +896,7 @@ def collapse_short_edges(w, rule):
                 L = 0.5 * (Lv[a] + Lv[b]) * lo
                 if _d2(P, a, b) >= L * L:
                     continue
-                if _try_collapse(h, w, rule):
+                if _try_collapse(h, w, rule, surf):
                     # the survivor's new one-ring
                     s = a if alive[a] else b
                     n = fan(s, opp, vhe, buf)
@@ -1287,7 +1476,7 @@ def remove_slivers(w, surf, q_min, rounds):
 
 
 @njit(nogil=True, cache=True)
-def refine_long_edges(w, hi):
+def refine_long_edges(w, hi, surf=None):
     """Split every eligible edge of the :class:`Work` mesh ``w`` longer than ``hi * L_edge`` at its
     midpoint, all at once, then flip each edge that a split drew across a face, from the new vertex to an
     old one, when its two opposite vertices are both new: a face whose three edges were split becomes four similar triangles (red
@@ -1295,7 +1484,8 @@ def refine_long_edges(w, hi):
     edges too short that the collapse step then removes again.
 
     Every vertex whose faces it changes gets ``tch[v] = 1``, every other one 0 (what
-    ``split_long_edges(w, hi, after_refine=True)`` reads).
+    ``split_long_edges(w, hi, after_refine=True)`` reads). With ``surf`` each new vertex is put on the
+    input surface at once (:func:`_place_new`).
 
     Returns ``(status, n_split)``; status 1 means the arrays are too small for all the splits (nothing
     was changed): grow them and call again.
@@ -1360,6 +1550,8 @@ def refine_long_edges(w, hi):
         if t != -1:
             tch[F[t // 3, (t % 3 + 2) % 3]] = 1
         _split(h, w)
+        if surf is not None:
+            _place_new(w, surf, cnt[0] - 1, a, b)
         tch[cnt[0] - 1] = 1
         ea[ns] = a  # the parents of new vertex first + ns
         eb[ns] = b

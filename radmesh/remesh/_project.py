@@ -210,37 +210,43 @@ def walk_to_boundary(px, py, pz, hb, V, F, bprev, bnext):
 
 
 @njit(nogil=True, cache=True)
+def project_vertex(w, surf, v):
+    """Project vertex ``v`` of the working mesh ``w`` onto the input :class:`Surface` ``surf`` (onto the
+    input boundary if ``v`` is a boundary vertex), walking from its input face ``w.vface[v]`` (or boundary
+    half-edge ``w.vbe[v]``); store its input face and barycentric coordinates and put it exactly there."""
+    P, vb, vface, vbe, bary = w.P, w.vb, w.vface, w.vbe, w.bary
+    V0, F0, opp0, vstart, vfaces, bprev, bnext = surf
+    if vb[v] and vbe[v] >= 0:
+        hb, t = walk_to_boundary(P[v, 0], P[v, 1], P[v, 2], vbe[v], V0, F0, bprev, bnext)
+        vbe[v] = hb
+        f = hb // 3
+        i = hb % 3
+        b = np.zeros(3)
+        b[i] = 1.0 - t
+        b[(i + 1) % 3] = t
+        b0 = b[0]
+        b1 = b[1]
+        b2 = b[2]
+    else:
+        f, b0, b1, b2 = walk_to_surface(P[v, 0], P[v, 1], P[v, 2], vface[v], V0, F0, opp0, vstart, vfaces)
+    vface[v] = f
+    bary[v, 0] = b0
+    bary[v, 1] = b1
+    bary[v, 2] = b2
+    x, y, z = _point(V0, F0, f, b0, b1, b2)
+    P[v, 0] = x
+    P[v, 1] = y
+    P[v, 2] = z
+
+
+@njit(nogil=True, cache=True)
 def project_vertices(w, surf):
     """Project every moved selected vertex of the working mesh ``w`` (a :class:`radmesh.remesh._ops.Work`)
-    onto the input :class:`Surface` ``surf`` (boundary vertices onto the input boundary), store its input
-    face and barycentric coordinates, and put it exactly there."""
-    P, vb, sel, alive, moved, vface, vbe, bary = w.P, w.vb, w.sel, w.alive, w.moved, w.vface, w.vbe, w.bary
-    V0, F0, opp0, vstart, vfaces, bprev, bnext = surf
+    onto the input :class:`Surface` ``surf`` with :func:`project_vertex`."""
+    sel, alive, moved = w.sel, w.alive, w.moved
     for v in range(w.cnt[0]):
-        if not (alive[v] and sel[v] and moved[v]):
-            continue
-        if vb[v] and vbe[v] >= 0:
-            hb, t = walk_to_boundary(P[v, 0], P[v, 1], P[v, 2], vbe[v], V0, F0, bprev, bnext)
-            vbe[v] = hb
-            f = hb // 3
-            i = hb % 3
-            b = np.zeros(3)
-            b[i] = 1.0 - t
-            b[(i + 1) % 3] = t
-            b0 = b[0]
-            b1 = b[1]
-            b2 = b[2]
-        else:
-            f, b0, b1, b2 = walk_to_surface(P[v, 0], P[v, 1], P[v, 2], vface[v], V0, F0, opp0, vstart,
-                                            vfaces)
-        vface[v] = f
-        bary[v, 0] = b0
-        bary[v, 1] = b1
-        bary[v, 2] = b2
-        x, y, z = _point(V0, F0, f, b0, b1, b2)
-        P[v, 0] = x
-        P[v, 1] = y
-        P[v, 2] = z
+        if alive[v] and sel[v] and moved[v]:
+            project_vertex(w, surf, v)
 
 
 @njit(nogil=True, cache=True)
