@@ -404,3 +404,15 @@ def test_random_selection_property():
             assert np.array_equal(r.vertices, V)
 
     prop()
+
+
+@pytest.mark.parametrize("seed", [3, 5])
+def test_no_folds_at_thin_features_whatever_the_face_order(spot_stretch, seed):
+    """At h = 0.5x the stretched Spot has a thin, sharp tip; the projection after smoothing used to start
+    from an endpoint's input face and land on the far side of it, folding faces, depending on the input
+    face order (these two orders folded: worst cosine -0.13 and -0.19)."""
+    V, F = spot_stretch
+    Fp = np.ascontiguousarray(F[np.random.default_rng(seed).permutation(len(F))])
+    r = remesh(V, Fp, 0.5 * mean_edge(V, F), iterations=2)
+    worst, worst_smooth = no_flipped_faces(V, Fp, r)
+    assert worst > 0.0 and worst_smooth > 0.5, (worst, worst_smooth)
