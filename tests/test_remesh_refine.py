@@ -41,8 +41,10 @@ def test_split_after_refine_visits_only_what_refine_changed(monkeypatch):
         got = split_long_edges(w, hi, True, surf)
         assert got == expect
         for name, a, b in zip(Work._fields, w, full):
-            if name != "tch":  # the stamps differ by design
-                assert np.array_equal(a, b), name
+            # scratch (stamps, smoothing and fan buffers) is not part of the mesh; the rest is compared
+            # bit for bit, so uninitialised slots past the counts (NaN patterns included) must match too
+            if name not in ("tch", "mark", "Q", "W", "buf", "buf2"):
+                assert a.tobytes() == b.tobytes(), name
         splits.append(got[1])
         return got
 
