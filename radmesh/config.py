@@ -592,6 +592,17 @@ class GuidanceConfig(_Section):
 
     _SCHEDULES: ClassVar[tuple[str, ...]] = ("stage2_schedule",)
 
+    @property
+    def text_model(self) -> str | None:
+        """The model whose text encoder embeds the prompts, which also keys their embeddings in the
+        prompt-embedding cache: ``stage1_model`` for csd, ``sd_model`` for sds, None for target."""
+        return {"csd": self.stage1_model, "sds": self.sd_model}.get(self.kind)
+
+    @property
+    def texts(self) -> tuple[str, str]:
+        """The texts a text guidance embeds: (prompt, negative prompt)."""
+        return self.prompt or "", self.negative_prompt or ""
+
     def _check(self) -> None:
         self._enum("kind", ("csd", "sds", "target"))
         self._ge("guidance_scale", 0.0)

@@ -233,8 +233,7 @@ def _encode(groups: list[tuple[str, str, str, list[str]]]) -> list[list[Any]]:
     out = []
     for kind, model, cfg_json, texts in groups:
         o = RunConfig.from_json(cfg_json).guidance_options()
-        out.append(encode_prompts(kind, model, texts, device=o["device"], dtype=o["dtype"],
-                                  cache_dir=o.get("cache_dir")))
+        out.append(encode_prompts(kind, model, texts, device=o["device"], dtype=o["dtype"]))
     return out
 
 
@@ -250,9 +249,7 @@ def _text_jobs(jobs: list[Job], checked: Any) -> dict[str, tuple[tuple[str, str,
             continue
         cfg = _build_config(j.run_args(), j.selection is not None)
         g = cfg.guidance
-        model = g.stage1_model if g.kind == "csd" else g.sd_model
-        out[j.id] = ((g.kind, model, g.dtype, cfg.device), cfg.to_json(),
-                     list(dict.fromkeys([g.prompt or "", g.negative_prompt or ""])))
+        out[j.id] = ((g.kind, g.text_model, g.dtype, cfg.device), cfg.to_json(), list(dict.fromkeys(g.texts)))
     return out
 
 
@@ -512,9 +509,10 @@ def _write_synced(folder: Path, files: dict[str, bytes | None]) -> None:
     """Apply a worker's synced changes (relative path → bytes, None: removed) to ``folder``."""
     from radmesh.atomic import atomic_write_bytes
 
+    from radmesh.batch.worker import is_folder_file_name
+
     for rel, data in files.items():
-        parts = Path(rel).parts
-        if not parts or Path(rel).is_absolute() or ".." in parts:
+        if not is_folder_file_name(rel):  # a worker sends none; never write outside the folder
             continue
         if data is None:
             (folder / rel).unlink(missing_ok=True)

@@ -102,7 +102,7 @@ class GuidanceCache:
             g.last_terms = {}
             return g
         self.clear()
-        missing = self._cached_embeddings(config) is None and config.guidance.kind in ("csd", "sds")
+        missing = config.guidance.text_model is not None and self._cached_embeddings(config) is None
         g = make_guidance(config.guidance.kind, **config.guidance_options())
         self.loads += 1
         self.encoder_loads += int(missing)
@@ -115,13 +115,11 @@ class GuidanceCache:
         embedding cache, where ``make_guidance`` looks first; None when either is missing."""
         from radmesh.guidance import hub
 
-        kind = config.guidance.kind
-        if kind not in ("csd", "sds"):
-            return None
         gc = config.guidance
-        model = gc.stage1_model if kind == "csd" else gc.sd_model
-        cache = hub.EmbeddingCache(config.guidance_options().get("cache_dir"))
-        cond, uncond = (cache.get(model, t) for t in (gc.prompt or "", gc.negative_prompt or ""))
+        if gc.text_model is None:
+            return None
+        cache = hub.EmbeddingCache(None)
+        cond, uncond = (cache.get(gc.text_model, t) for t in gc.texts)
         return None if cond is None or uncond is None else (cond, uncond)
 
     @classmethod
@@ -178,6 +176,13 @@ def folder_files(folder: str | Path) -> list[Path]:
     folder = Path(folder)
     return [p for p in sorted(folder.rglob("*"))
             if p.is_file() and p.name != ".lock" and not p.name.endswith(".tmp")]
+
+
+def is_folder_file_name(rel: str) -> bool:
+    """Whether ``rel`` can name one of a run folder's travelling files (:func:`folder_files`): a
+    relative path inside the folder, not its ``.lock``."""
+    parts = Path(rel).parts
+    return bool(parts) and not Path(rel).is_absolute() and ".." not in parts and parts[-1] != ".lock"
 
 
 def pack_folder(folder: str | Path) -> bytes:
@@ -241,8 +246,7 @@ def write_folder(folder: str | Path, files: dict[str, bytes]) -> None:
 
     folder = Path(folder)
     for rel in files:
-        parts = Path(rel).parts
-        if not parts or Path(rel).is_absolute() or ".." in parts or parts[-1] == ".lock":
+        if not is_folder_file_name(rel):
             raise ValueError(f"not a run-folder file name: {rel!r}")
     for p in folder_files(folder):
         if str(p.relative_to(folder)) not in files:
@@ -359,7 +363,7 @@ def _restore(run_dir: Path, spec: dict, rep: _Reporter) -> None:
         write_folder(run_dir, files)
 
 
-def _seed_embeddings(spec: dict, config: Any) -> None:
+def _seed_embeddings(spec: dict) -> None:
     """Put the prompt embeddings the driver had encoded for the sweep (``spec["embeddings"]``:
     (model key, text, tensor or object ref) triples) into this worker's embedding cache, where
     building the guidance finds them instead of loading a text encoder."""
@@ -370,7 +374,7 @@ def _seed_embeddings(spec: dict, config: Any) -> None:
     entries = spec.get("embeddings") or []
     if not entries:
         return
-    cache = hub.EmbeddingCache(config.guidance_options().get("cache_dir"))
+    cache = hub.EmbeddingCache(None)
     for model, text, ref in entries:
         if cache.get(model, text) is None:
             cache.put(model, text, ray.get(ref) if isinstance(ref, ray.ObjectRef) else ref)
@@ -464,7 +468,7 @@ def _drive(job: Any, run_dir: Path, local: dict[str, str], spec: dict, rep: _Rep
 
     mesh, sel, cfg = run_inputs(job.run_args(mesh=local.get("mesh"), select=local.get("selection"),
                                              target=local.get("target"), config=local.get("config")))
-    _seed_embeddings(spec, cfg)
+    _seed_embeddings(spec)
     guidance = CACHE.get(cfg)
     if has_snapshot(run_dir):
         run = Run.resume(run_dir, guidance=guidance, lock=lock)
