@@ -293,6 +293,36 @@ def _resources(ray: Any, opts: BatchOptions) -> float:
     return float(gpus)
 
 
+def run_slots(nodes: list[dict], cpus_per_run: float, gpus_per_run: float) -> int:
+    """How many runs fit on a cluster at once.
+
+    Parameters
+    ----------
+    nodes : ``ray.nodes()``: dicts with ``Alive`` and ``Resources`` (``CPU``, ``GPU``).
+    cpus_per_run, gpus_per_run : what one run takes (> 0 CPUs, >= 0 GPUs).
+
+    Returns
+    -------
+    int : the sum over the alive nodes of the runs each one holds whole (a run never spans nodes).
+
+    Example
+    -------
+    >>> run_slots([{"Alive": True, "Resources": {"CPU": 5.0, "GPU": 2.0}},
+    ...            {"Alive": False, "Resources": {"CPU": 8.0}}], 2, 1)
+    2
+    """
+    slots = 0
+    for n in nodes:
+        if not n.get("Alive"):
+            continue
+        res = n.get("Resources", {})
+        k = math.floor(res.get("CPU", 0.0) / cpus_per_run + 1e-9)
+        if gpus_per_run > 0:
+            k = min(k, math.floor(res.get("GPU", 0.0) / gpus_per_run + 1e-9))
+        slots += max(k, 0)
+    return slots
+
+
 def _inputs(ray: Any, job: Job, refs: dict[str, Any]) -> dict[str, tuple[str, Any]]:
     """The job's input files, each put in the object store once (by path)."""
     out = {}
@@ -398,19 +428,29 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
     refs: dict[str, Any] = {}
     pending: dict[Any, Job] = {}
     totals: dict[str, int] = {j.id: epochs.get(j.id, 0) for j in todo}
-    t_submit = time.perf_counter()
-    for j in todo:
-        home = None
-        if not opts.shared_fs and has_snapshot(out / j.id):  # an unfinished run of an earlier sweep
-            home = ray.put(pack_folder(out / j.id))
-        spec = {"job": j.to_dict(), "out": str(out.resolve()), "shared_fs": opts.shared_fs,
-                "scratch": str(Path(opts.scratch) / _sweep_key(out)), "threads": threads,
-                "inputs": None if opts.shared_fs else _inputs(ray, j, refs), "home": home,
-                "embeddings": embeddings.get(j.id), "vqa": opts.vqa, "eval_device": opts.eval_device,
-                "board": board}
-        pending[task.remote(spec)] = j
-        runs[j.id]["attempts"] = int(runs[j.id].get("attempts", 0)) + 1
-    overhead["submit"] = time.perf_counter() - t_submit
+    queue = list(todo)
+
+    def submit() -> None:
+        # Only as many runs as the cluster has slots for: a task blocked in ray.get (its inputs, the
+        # board) hands its CPU back to Ray, which would start a queued task beside it.
+        t = time.perf_counter()
+        free = max(1, run_slots(ray.nodes(), opts.cpus_per_run, gpus)) - len(pending)
+        while queue and free > 0:
+            j = queue.pop(0)
+            home = None
+            if not opts.shared_fs and has_snapshot(out / j.id):  # an unfinished run of an earlier sweep
+                home = ray.put(pack_folder(out / j.id))
+            spec = {"job": j.to_dict(), "out": str(out.resolve()), "shared_fs": opts.shared_fs,
+                    "scratch": str(Path(opts.scratch) / _sweep_key(out)), "threads": threads,
+                    "inputs": None if opts.shared_fs else _inputs(ray, j, refs), "home": home,
+                    "embeddings": embeddings.get(j.id), "vqa": opts.vqa, "eval_device": opts.eval_device,
+                    "board": board}
+            pending[task.remote(spec)] = j
+            runs[j.id]["attempts"] = int(runs[j.id].get("attempts", 0)) + 1
+            free -= 1
+        overhead["submit"] = overhead.get("submit", 0.0) + time.perf_counter() - t
+
+    submit()
     bar = tqdm(total=len(todo), disable=opts.quiet, unit="run", dynamic_ncols=True, file=sys.stderr)
     done_n = failed_n = 0
     copy_s = 0.0
@@ -420,7 +460,9 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
     dirty = False
     try:
         while pending:
-            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=opts.poll)
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=opts.poll)
+            if ready:  # and any other that is ready too
+                ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0)
             states, events, synced = ray.get(board.take.remote())
             for jid, text in events:
                 _log(out, jid, text)
@@ -476,15 +518,18 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
                     failed_n += 1
                     _log(out, j.id, f"failed: {rec.get('error')}")
                 bar.update(1)
+            if queue:  # a run has ended, or a node has joined
+                submit()
             running = [j for j in pending.values() if states.get(j.id, {}).get("state") == "running"]
             for j in running:
                 if runs[j.id]["status"] != "running":
                     runs[j.id]["status"] = "running"
                     dirty = True
             rate = sum(float(states[j.id].get("rate", 0.0)) for j in running)
-            remaining = sum(totals.get(j.id, 0) - int(states.get(j.id, {}).get("epoch", 0)) for j in pending.values())
+            remaining = sum(totals.get(j.id, 0) - int(states.get(j.id, {}).get("epoch", 0))
+                            for j in [*pending.values(), *queue])
             counts = {"done": done_n, "failed": failed_n, "running": len(running),
-                      "queued": len(pending) - len(running)}
+                      "queued": len(pending) + len(queue) - len(running)}
             bar.set_postfix_str(progress_text(counts, rate, max(remaining, 0)), refresh=False)
             bar.refresh()
             if dirty or ready:
