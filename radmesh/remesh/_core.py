@@ -7,9 +7,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from radmesh.remesh._assemble import assemble, input_maps, selected_area_and_lock
-from radmesh.remesh._ops import (CollapseRule, FlipRule, Work, changed_face_keys, collapse_short_edges, compact,
-                                 flip_valences, refine_long_edges, remove_slivers, reorder, split_long_edges,
-                                 tangential_smooth)
+from radmesh.remesh._ops import (MORTON_BITS, CollapseRule, FlipRule, Work, changed_face_keys, collapse_short_edges,
+                                 compact, flip_valences, radix_order, refine_long_edges, remove_slivers, reorder,
+                                 split_long_edges, tangential_smooth)
 from radmesh.remesh._project import Surface, interpolate_rows, project_vertices
 from radmesh.remesh._topology import build_topology
 
@@ -100,22 +100,29 @@ def _grown(a, cap, fill):
 
 
 _FILL = dict(vhe=-1, vface=-1, vbe=-1, vorig=-1, F=-1, forig=-1, opp=-1)
+#: Index dtype of the working arrays and of the input surface: the kernels' one-ring walks are bound by
+#: memory latency, and 4-byte indices halve the memory they touch (a mesh has far fewer than 2^31
+#: half-edges; the capacity estimate is capped at 5e7 faces).
+_INDEX = np.int32
 
 
 def _work(V, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, capV, capF, maxval) -> Work:
     """The working arrays with spare room for ``capV`` vertices and ``capF`` faces."""
     nV, nF = len(V), len(F)
+    I = _INDEX
+    F, opp, vhe, val, vface, vbe = (F.astype(I), opp.astype(I), vhe.astype(I), val.astype(I), vface.astype(I),
+                                    vbe.astype(I))
     alive = np.zeros(capV, np.bool_)
     alive[:nV] = True
     return Work(P=_grown(V, capV, 0.0), F=_grown(F, capF, -1), opp=_grown(opp, 3 * capF, -1),
                 vhe=_grown(vhe, capV, -1), val=_grown(val, capV, 0), vb=_grown(vb, capV, False),
                 sel=_grown(sel, capV, False), lock=_grown(lock, capV, False), Lv=_grown(Lv, capV, 0.0),
                 vface=_grown(vface, capV, -1), vbe=_grown(vbe, capV, -1), moved=np.zeros(capV, np.bool_),
-                alive=alive, bary=np.zeros((capV, 3)), vorig=_grown(np.arange(nV, dtype=np.int64), capV, -1),
-                forig=_grown(np.arange(nF, dtype=np.int64), capF, -1),
-                mark=np.zeros(capV, np.int64), tch=np.zeros(capV, np.int64), Q=np.empty((capV, 3)),
-                W=np.empty((capV, 7)), buf=np.empty(2 * maxval + 16, np.int64),
-                buf2=np.empty(2 * maxval + 16, np.int64),
+                alive=alive, bary=np.zeros((capV, 3)), vorig=_grown(np.arange(nV, dtype=I), capV, -1),
+                forig=_grown(np.arange(nF, dtype=I), capF, -1),
+                mark=np.zeros(capV, I), tch=np.zeros(capV, I), Q=np.empty((capV, 3)),
+                W=np.empty((capV, 7)), buf=np.empty(2 * maxval + 16, I),
+                buf2=np.empty(2 * maxval + 16, I),
                 # n_vertices, n_faces, stamp, and the resume point of an interrupted split (face, pass, n)
                 cnt=np.array([nV, nF, 1, 0, 0, 0], np.int64))
 
@@ -293,7 +300,7 @@ def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndar
     capF = len(F) + int(_CAPACITY * est) + 1024
     capV = nV + int(0.5 * _CAPACITY * est) + 512
     w = _work(V, F, opp0, vhe, val, vb, sel, lock, Lv, vface, bout, capV, capF, max(32, 2 * int(val.max())))
-    surf = Surface(V, F, opp0, vstart, vfaces, bprev, bnext)
+    surf = Surface(V, *(a.astype(_INDEX) for a in (F, opp0, vstart, vfaces, bprev, bnext)))
 
     holes = 0  # vertex slots freed by collapses since the last compact
     for _it in range(iterations):
@@ -304,7 +311,7 @@ def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndar
             w = _grow(w)  # the arrays are full: the split resumes where it stopped
         if int(w.cnt[1]) - n_slots > _REORDER * n_slots:
             faces, keys = changed_face_keys(w)
-            reorder(w, faces[np.argsort(keys, kind="stable")])
+            reorder(w, faces[radix_order(keys, 3 * MORTON_BITS)])
             holes = 0
         holes += collapse_short_edges(w, _COLLAPSE, surf)
         if holes > _HOLES * w.cnt[0]:

@@ -23,24 +23,24 @@ class Work(NamedTuple):
 
     Attributes:
         P: (capV,3) float64 positions.
-        F: (capF,3) int64 faces; a deleted face has ``F[f, 0] == -1``.
-        opp: (3 capF,) int64 twin of each half-edge ``3 f + i`` (``F[f, i] -> F[f, (i+1) % 3]``), -1 on a
+        F: (capF,3) int32 faces; a deleted face has ``F[f, 0] == -1``.
+        opp: (3 capF,) int32 twin of each half-edge ``3 f + i`` (``F[f, i] -> F[f, (i+1) % 3]``), -1 on a
             boundary.
-        vhe: (capV,) int64 one outgoing half-edge per vertex (the boundary one that starts the fan on a
+        vhe: (capV,) int32 one outgoing half-edge per vertex (the boundary one that starts the fan on a
             boundary vertex), -1 for a dead or unreferenced vertex.
-        val: (capV,) int64 valence (number of neighbours). vb: (capV,) bool on the boundary.
+        val: (capV,) int32 valence (number of neighbours). vb: (capV,) bool on the boundary.
         sel: (capV,) bool remeshable. lock: (capV,) bool selected but sharing a face with an unselected
             vertex, or a kept boundary corner: never moved or removed.
         Lv: (capV,) float64 per-vertex target edge length.
-        vface: (capV,) int64 input face near the vertex (start of the projection walk).
-        vbe: (capV,) int64 input boundary half-edge near a boundary vertex, -1 if none.
+        vface: (capV,) int32 input face near the vertex (start of the projection walk).
+        vbe: (capV,) int32 input boundary half-edge near a boundary vertex, -1 if none.
         moved: (capV,) bool left its input position (or is new). alive: (capV,) bool not collapsed away.
         bary: (capV,3) float64 barycentric coordinates in ``vface`` after projection.
-        vorig: (capV,) int64 input index of an input vertex, -1 for a new one (slots are renumbered by
+        vorig: (capV,) int32 input index of an input vertex, -1 for a new one (slots are renumbered by
             :func:`compact`).
-        forig: (capF,) int64 input index of an untouched input face, -1 once an operation changed it.
-        mark, tch: (capV,) int64 scratch stamps. Q: (capV,3), W: (capV,7) float64 smoothing scratch.
-        buf, buf2: (2 maxval + 16,) int64 fan buffers.
+        forig: (capF,) int32 input index of an untouched input face, -1 once an operation changed it.
+        mark, tch: (capV,) int32 scratch stamps. Q: (capV,3), W: (capV,7) float64 smoothing scratch.
+        buf, buf2: (2 maxval + 16,) int32 fan buffers.
         cnt: (6,) int64 ``[n_vertices, n_faces, stamp, split resume face, split resume pass,
             split resume count]``.
     """
@@ -263,6 +263,14 @@ def _split(h, w):
     vhe[m] = 3 * g0
 
 
+#: A new vertex's projection onto the input is kept only if neither half of the split edge is longer
+#: than this fraction of it (see :func:`_place_new`).
+_HALF_MAX = 0.75
+#: :func:`split_long_edges` stops after this many passes (longest-edge bisection needs about two per
+#: halving of the longest edge; a safety bound, never reached on the bench meshes).
+_SPLIT_PASSES = 64
+
+
 @njit(nogil=True, cache=True)
 def _place_new(w, surf, m, a, b):
     """Put the vertex ``m`` just made at the midpoint of edge (a, b) on the input :class:`Surface`
@@ -270,7 +278,12 @@ def _place_new(w, surf, m, a, b):
     edge when a and b are unmoved input vertices joined by an input edge, else by
     :func:`radmesh.remesh._project.project_vertex` from the input face it inherited. Otherwise the
     projection after smoothing would start from an endpoint's input face, which next to a sharp, thin
-    feature of the input can be on its far side, and land there (a fold)."""
+    feature of the input can be on its far side, and land there (a fold).
+
+    A projection that leaves either half longer than ``_HALF_MAX`` of the edge (the midpoint's closest
+    input point is near an endpoint, or far to one side) is undone: the vertex stays at the midpoint,
+    off the surface until the projection after smoothing, with the input face it found. Bisection
+    then always shortens the edge, so the split passes end."""
     if not (w.moved[a] or w.moved[b]):
         ia = w.vorig[a]
         ib = w.vorig[b]
@@ -295,7 +308,15 @@ def _place_new(w, surf, m, a, b):
                     if opp0[hb] == -1:
                         w.vbe[m] = hb
                 return
+    mx = w.P[m, 0]
+    my = w.P[m, 1]
+    mz = w.P[m, 2]
     project_vertex(w, surf, m)
+    lim = _HALF_MAX * _HALF_MAX * _d2(w.P, a, b)
+    if _d2(w.P, m, a) > lim or _d2(w.P, m, b) > lim:
+        w.P[m, 0] = mx
+        w.P[m, 1] = my
+        w.P[m, 2] = mz
 
 
 @njit(nogil=True, cache=True)
@@ -311,7 +332,7 @@ def split_long_edges(w, hi, after_refine=False, surf=None):
     faces the previous pass changed).
 
     With ``surf`` (the input :class:`radmesh.remesh._project.Surface`) each new vertex is put on the
-    input surface at once (:func:`_place_new`).
+    input surface at once (:func:`_place_new`). At most ``_SPLIT_PASSES`` passes run.
 
     Returns ``(status, n_split)``; status 1 means the arrays are full: grow them and call again, and the
     call resumes exactly where it stopped (so the result does not depend on the initial capacity).
@@ -381,7 +402,7 @@ def split_long_edges(w, hi, after_refine=False, surf=None):
                     break
             f += 1
         total += ns
-        if ns == 0:
+        if ns == 0 or pas >= _SPLIT_PASSES:
             break
         pas += 1
         ns = 0
@@ -452,21 +473,68 @@ def compact(w):
     return k, m
 
 
+#: Bits per axis of the grid that :func:`changed_face_keys` puts the face centroids on (keys below
+#: 2^(3 * this)): a 2048^3 grid gives each face of a mesh of millions its own cell.
+MORTON_BITS = 11
+
+
+@njit(nogil=True, cache=True, inline="always")
+def _spread3(x):
+    """The low 21 bits of the non-negative integer ``x`` moved to every third bit (bit i to bit 3 i)."""
+    k = np.uint64(x) & np.uint64(0x1FFFFF)
+    k = (k | (k << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    k = (k | (k << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    k = (k | (k << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    k = (k | (k << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    return (k | (k << np.uint64(2))) & np.uint64(0x1249249249249249)
+
+
 @njit(nogil=True, cache=True)
 def _morton3(x, y, z):
-    """Interleave the low 21 bits of three non-negative integers (a Morton / Z-order key)."""
-    k = np.uint64(0)
-    for b in range(21):
-        k |= (np.uint64((x >> b) & 1) << np.uint64(3 * b)) | (np.uint64((y >> b) & 1) << np.uint64(3 * b + 1)) \
-            | (np.uint64((z >> b) & 1) << np.uint64(3 * b + 2))
-    return k
+    """Interleave the low 21 bits of three non-negative integers (a Morton / Z-order key): bit i of x,
+    y, z goes to bit 3 i, 3 i + 1, 3 i + 2."""
+    return _spread3(x) | (_spread3(y) << np.uint64(1)) | (_spread3(z) << np.uint64(2))
+
+
+@njit(nogil=True, cache=True)
+def radix_order(keys, bits):
+    """The stable argsort of ``keys`` ((n,) uint64, each below 2^bits), by a least-significant-digit
+    radix sort with 11-bit digits: ``ceil(bits / 11)`` linear passes instead of a comparison sort.
+
+    Returns (n,) int64, equal to ``np.argsort(keys, kind="stable")``.
+    """
+    n = keys.shape[0]
+    order = np.arange(n)
+    k1 = keys.copy()
+    o2 = np.empty(n, np.int64)
+    k2 = np.empty(n, np.uint64)
+    count = np.empty(2049, np.int64)
+    mask = np.uint64(2047)
+    shift = 0
+    while shift < bits:
+        sh = np.uint64(shift)
+        count[:] = 0
+        for i in range(n):
+            count[np.int64((k1[i] >> sh) & mask) + 1] += 1
+        for d in range(2048):
+            count[d + 1] += count[d]
+        for i in range(n):
+            d = np.int64((k1[i] >> sh) & mask)
+            j = count[d]
+            count[d] = j + 1
+            o2[j] = order[i]
+            k2[j] = k1[i]
+        order, o2 = o2, order
+        k1, k2 = k2, k1
+        shift += 11
+    return order
 
 
 @njit(nogil=True, cache=True)
 def changed_face_keys(w):
     """The changed faces of the :class:`Work` mesh ``w`` (alive, ``forig < 0``) in slot order and the Morton
-    key of each one's centroid on a 2^21 grid over their bounding box: ``(faces (m,) int64, keys (m,)
-    uint64)``, the input of :func:`reorder`."""
+    key of each one's centroid on a 2^MORTON_BITS grid over their bounding box: ``(faces (m,) int64,
+    keys (m,) uint64)``; ``faces[radix_order(keys, 3 * MORTON_BITS)]`` is the input of :func:`reorder`."""
     P, F, forig, cnt = w.P, w.F, w.forig, w.cnt
     nF = cnt[1]
     m = 0
@@ -490,7 +558,7 @@ def changed_face_keys(w):
     keys = np.empty(m, np.uint64)
     sc = np.empty(3)
     for k in range(3):
-        sc[k] = 2097151.0 / (hi[k] - lo[k]) if hi[k] > lo[k] else 0.0
+        sc[k] = ((1 << MORTON_BITS) - 1) / (hi[k] - lo[k]) if hi[k] > lo[k] else 0.0
     for j in range(m):
         keys[j] = _morton3(int((C[j, 0] - lo[0]) * sc[0]), int((C[j, 1] - lo[1]) * sc[1]),
                            int((C[j, 2] - lo[2]) * sc[2]))

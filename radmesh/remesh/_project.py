@@ -17,9 +17,9 @@ class Surface(NamedTuple):
     """The input surface the remeshed vertices are projected onto (see :func:`project_vertices`).
 
     Attributes:
-        V: (V0,3) float64 input vertices. F: (F0,3) int64 input faces. opp: (3 F0,) int64 twins.
-        vstart: (V0+1,) int64 and vfaces: (3 F0,) int64: the vertex-to-face CSR.
-        bprev, bnext: (3 F0,) int64 previous / next boundary half-edge of a boundary half-edge, -1 for
+        V: (V0,3) float64 input vertices. F: (F0,3) int32 input faces. opp: (3 F0,) int32 twins.
+        vstart: (V0+1,) int32 and vfaces: (3 F0,) int32: the vertex-to-face CSR.
+        bprev, bnext: (3 F0,) int32 previous / next boundary half-edge of a boundary half-edge, -1 for
             interior half-edges.
     """
 
