@@ -416,3 +416,15 @@ def test_no_folds_at_thin_features_whatever_the_face_order(spot_stretch, seed):
     r = remesh(V, Fp, 0.5 * mean_edge(V, F), iterations=2)
     worst, worst_smooth = no_flipped_faces(V, Fp, r)
     assert worst > 0.0 and worst_smooth > 0.5, (worst, worst_smooth)
+
+
+def test_working_arrays_beyond_the_index_range_are_refused():
+    """The working arrays hold 4-byte half-edge indices: room for more faces than they can index is
+    refused with a message, never wrapped around."""
+    import radmesh.remesh._core as core
+
+    core._check_room(10**6)
+    limit = np.iinfo(core._INDEX).max // 3
+    core._check_room(limit)
+    with pytest.raises(ValueError, match="target_length"):
+        core._check_room(limit + 1)

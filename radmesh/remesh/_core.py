@@ -99,11 +99,18 @@ def _grown(a, cap, fill):
     return out
 
 
-_FILL = dict(vhe=-1, vface=-1, vbe=-1, vorig=-1, F=-1, forig=-1, opp=-1)
 #: Index dtype of the working arrays and of the input surface: the kernels' one-ring walks are bound by
 #: memory latency, and 4-byte indices halve the memory they touch (a mesh has far fewer than 2^31
 #: half-edges; the capacity estimate is capped at 5e7 faces).
 _INDEX = np.int32
+_FILL = dict(vhe=-1, vface=-1, vbe=-1, vorig=-1, F=-1, forig=-1, opp=-1)
+
+
+def _check_room(capF: int) -> None:
+    """Refuse working arrays whose half-edge indices would not fit :data:`_INDEX`."""
+    if 3 * capF > np.iinfo(_INDEX).max:
+        raise ValueError(f"the remeshed mesh would need room for {capF} faces, more than the remesher's "
+                         f"{np.iinfo(_INDEX).max // 3} (raise target_length or remesh a smaller selection)")
 
 
 def _work(V, F, opp, vhe, val, vb, sel, lock, Lv, vface, vbe, capV, capF, maxval) -> Work:
@@ -131,6 +138,7 @@ def _grow(w: Work) -> Work:
     """``w`` with 1.6x the room (the kernels fill the arrays from the front, so the copy is exact)."""
     capV = int(w.P.shape[0] * 1.6) + 64
     capF = int(w.F.shape[0] * 1.6) + 128
+    _check_room(capF)
     out = {}
     for name, a in w._asdict().items():
         if name in ("buf", "buf2", "cnt"):
@@ -299,6 +307,7 @@ def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndar
     est = int(min(a_sel / (0.433 * lmin ** 2), 5e7))  # faces of an ideal mesh at the target
     capF = len(F) + int(_CAPACITY * est) + 1024
     capV = nV + int(0.5 * _CAPACITY * est) + 512
+    _check_room(capF)
     w = _work(V, F, opp0, vhe, val, vb, sel, lock, Lv, vface, bout, capV, capF, max(32, 2 * int(val.max())))
     surf = Surface(V, *(a.astype(_INDEX) for a in (F, opp0, vstart, vfaces, bprev, bnext)))
 
