@@ -177,7 +177,7 @@ def _d2(P, a, b):
     return dx * dx + dy * dy + dz * dz
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _split(h, w):
     P, F, opp, vhe, val, vb, sel, lock = w.P, w.F, w.opp, w.vhe, w.val, w.vb, w.sel, w.lock
     Lv, vface, vbe, moved, forig, alive, cnt = w.Lv, w.vface, w.vbe, w.moved, w.forig, w.alive, w.cnt
@@ -271,7 +271,7 @@ _HALF_MAX = 0.75
 _SPLIT_PASSES = 64
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _place_new(w, surf, m, a, b):
     """Put the vertex ``m`` just made at the midpoint of edge (a, b) on the input :class:`Surface`
     ``surf``, so that its input face is known before the next operation moves it: exactly on the input
@@ -803,7 +803,7 @@ def _collapse_ok(r, s, p, smove, c, d, bedge, f0, f1, Le2, cos_min, w):
     return True, nr, ns
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _try_collapse(h, w, rule, surf):
     P, F, opp, vhe, val, vb, lock, Lv = w.P, w.F, w.opp, w.vhe, w.val, w.vb, w.lock, w.Lv
     moved, forig, alive, buf = w.moved, w.forig, w.alive, w.buf
@@ -992,7 +992,7 @@ def _edge_exists(c, d, F, opp, vhe, buf):
     return False
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _flip(w, f, i):
     """Flip the interior edge ``3 f + i`` (a, b) of faces (a, b, c) and (b, a, d) into (a, d, c) and
     (d, b, c)."""

@@ -209,7 +209,7 @@ def walk_to_boundary(px, py, pz, hb, V, F, bprev, bnext):
     return hb, t
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def project_vertex(w, surf, v):
     """Project vertex ``v`` of the working mesh ``w`` onto the input :class:`Surface` ``surf`` (onto the
     input boundary if ``v`` is a boundary vertex), walking from its input face ``w.vface[v]`` (or boundary
