@@ -19,8 +19,8 @@ What integrators can rely on:
   surface (bench/remesh_bench.py checks the minimum over them); the repair is local, so it can fall
   short next to slivers the input already had.
 - The kernels are compiled with ``cache=True``: the first call in a fresh environment compiles them
-  (51 s measured by bench/remesh_bench.py on a shared 2-core machine at load average ~2); later
-  processes load the cache (first call 0.76 s there, after a 0.67 s import).
+  (55 s measured by bench/remesh_bench.py on a shared 2-core machine); later processes load the
+  cache (first call 0.61 s there, after a 0.67 s import).
 """
 from radmesh.remesh._core import RemeshResult, remesh
 
