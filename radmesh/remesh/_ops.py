@@ -155,7 +155,7 @@ def _fnormal(P, x, y, z):
                   P[z, 0] - P[x, 0], P[z, 1] - P[x, 1], P[z, 2] - P[x, 2])
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _flip_folds(P, a, b, c, d):
     """True when flipping edge (a, b), shared by faces (a, b, c) and (b, a, d), into (c, d) would turn
     a new face (a, d, c) or (d, b, c) against the summed normal of the old pair."""
@@ -687,7 +687,7 @@ def _edge_long(p, smove, c, d, f0, f1, Le2, P, F, g):
     return bx * bx + by * by + bz * bz > Le2 and (smove or (z != c and z != d))
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _fan_lengths(v, p, smove, c, d, f0, f1, Le2, P, F, opp, vhe, buf):
     """:func:`fan` of ``v`` into ``buf`` that stops at the first face that :func:`_edge_long` rejects:
     the fan size, or -1 on a rejection or a full buffer (most collapse candidates are rejected here, so
@@ -719,7 +719,7 @@ def _fan_lengths(v, p, smove, c, d, f0, f1, Le2, P, F, opp, vhe, buf):
     return n
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _normals_ok(p, f0, f1, Le2, cos_min, P, F, fb, n):
     """Whether no face in fan ``fb[:n]`` (other than f0, f1) degenerates or turns its normal by more than
     ``acos(cos_min)`` when the fan's vertex moves to ``p``."""
@@ -980,7 +980,7 @@ def collapse_short_edges(w, rule, surf=None):
     return total
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def _edge_exists(c, d, F, opp, vhe, buf):
     n = fan(c, opp, vhe, buf)
     if n < 0:
