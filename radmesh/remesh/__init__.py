@@ -19,8 +19,9 @@ What integrators can rely on:
   surface (bench/remesh_bench.py checks the minimum over them); the repair is local, so it can fall
   short next to slivers the input already had.
 - The kernels are compiled with ``cache=True``: the first call in a fresh environment compiles them
-  (55 s measured by bench/remesh_bench.py on a shared 2-core machine); later processes load the
-  cache (first call 0.61 s there, after a 0.67 s import).
+  (78 s measured by bench/remesh_bench.py on a shared 2-core machine: the small helpers are inlined
+  into every kernel that calls them, which costs compile time and saves a call per edge or vertex);
+  later processes load the cache (first call 0.48 s there, after a 0.51 s import).
 """
 from radmesh.remesh._core import RemeshResult, remesh
 
