@@ -62,3 +62,17 @@ def test_a_sweep_never_runs_more_at_once_than_the_cluster_has_slots(fresh_ray, t
     assert report.counts["done"] == len(seeds)
     spans = sorted((r["started"], r["ended"], r["pid"]) for r in report.runs.values())
     assert _most_at_once(report.runs.values()) == 2, spans
+
+
+def test_run_slots_counts_the_runs_each_alive_node_holds_whole():
+    from radmesh.batch.driver import run_slots
+
+    nodes = [{"Alive": True, "Resources": {"CPU": 5.0, "GPU": 2.0}},
+             {"Alive": True, "Resources": {"CPU": 3.0}},
+             {"Alive": False, "Resources": {"CPU": 64.0, "GPU": 8.0}}]
+    assert run_slots(nodes, 2, 0) == 2 + 1  # 5 CPUs hold 2 runs of 2, 3 CPUs hold 1; the dead node none
+    assert run_slots(nodes, 1, 1) == 2  # only the first node has GPUs, 2 of them
+    assert run_slots(nodes, 2, 0.5) == 2  # its CPUs bound it before its 4 half-GPU slots
+    assert run_slots(nodes, 0.1, 0) == 80  # fractional CPUs: 50 + 30, no rounding loss
+    assert run_slots(nodes, 8, 0) == 0
+    assert run_slots([], 1, 0) == 0
