@@ -221,12 +221,10 @@ def project_vertex(w, surf, v):
         vbe[v] = hb
         f = hb // 3
         i = hb % 3
-        b = np.zeros(3)
-        b[i] = 1.0 - t
-        b[(i + 1) % 3] = t
-        b0 = b[0]
-        b1 = b[1]
-        b2 = b[2]
+        # the point at t along the half-edge from F[f, i] (weight 1 - t) to F[f, (i + 1) % 3] (weight t)
+        b0 = (1.0 - t) if i == 0 else (t if i == 2 else 0.0)
+        b1 = (1.0 - t) if i == 1 else (t if i == 0 else 0.0)
+        b2 = (1.0 - t) if i == 2 else (t if i == 1 else 0.0)
     else:
         f, b0, b1, b2 = walk_to_surface(P[v, 0], P[v, 1], P[v, 2], vface[v], V0, F0, opp0, vstart, vfaces)
     vface[v] = f
