@@ -303,13 +303,21 @@ def _local_inputs(spec: dict, scratch: Path) -> dict[str, str]:
     return paths
 
 
-class _Reporter:
-    """Sends a job's state and epochs/s to the driver's progress board (when there is one) and,
-    without a shared filesystem, the run folder's changes at each new snapshot."""
+#: Seconds between two epoch reports of one run to the progress board (the first and the last
+#: epoch are always sent). An actor call per epoch costs the board's process several percent of a
+#: core at tens of epochs per second, taken from the runs beside it.
+REPORT_EVERY = 0.5
 
-    def __init__(self, board: Any, job_id: str) -> None:
-        self.board, self.id = board, job_id
+
+class _Reporter:
+    """Sends a job's state and epochs/s to the driver's progress board (when there is one), at most
+    every :data:`REPORT_EVERY` seconds, and, without a shared filesystem, the run folder's changes
+    at each new snapshot."""
+
+    def __init__(self, board: Any, job_id: str, every: float = REPORT_EVERY) -> None:
+        self.board, self.id, self.every = board, job_id, every
         self.t, self.rate = time.perf_counter(), 0.0
+        self.sent = -float("inf")
         self.mirror: FolderMirror | None = None
         self.snapshots: frozenset[str] = frozenset()
 
@@ -337,7 +345,9 @@ class _Reporter:
         dt, self.t = now - self.t, now
         inst = 1.0 / dt if dt > 0 else 0.0
         self.rate = inst if self.rate == 0 else 0.7 * self.rate + 0.3 * inst
-        self.state(epoch=epoch, total=total, rate=self.rate)
+        if now - self.sent >= self.every or epoch >= total:
+            self.sent = now
+            self.state(epoch=epoch, total=total, rate=self.rate)
         if self.mirror is not None and self.board is not None:
             snaps = self._snapshots()
             if snaps != self.snapshots:
