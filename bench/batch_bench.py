@@ -17,7 +17,10 @@ scheduling (the rest: idle slots, the driver's polling, Ray's own processes). Ra
 whatever the runs' length, so the wall-time ratio depends on it: ``--epochs`` sets it. Goal: batch
 wall ≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead per run.
 
-    python bench/batch_bench.py [--runs 8] [--epochs 200] [--resolution 128] [--views 8]
+With ``--repeat R`` every mode is measured R times, the modes taking turns, and each mode's fastest
+repeat is reported (the machine's speed drifts over minutes; taking turns exposes every mode to it).
+
+    python bench/batch_bench.py [--runs 8] [--epochs 200] [--resolution 128] [--views 8] [--repeat 1]
 """
 
 from __future__ import annotations
@@ -112,6 +115,8 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=200)
     ap.add_argument("--resolution", type=int, default=128)
     ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=1, help="measure every mode this many times, interleaved; "
+                                                         "report each mode's fastest")
     a = ap.parse_args()
 
     from radmesh.batch import load_jobs
@@ -127,13 +132,24 @@ def main() -> None:
                     "--guidance", "target", "--target", jobs[0].target, "--epochs", "2", "--quiet",
                     "--set", "render.resolution=16", "--set", "render.views=1", "--set", "device=cpu",
                     "--out", str(tmp / "warm-up")], check=True, stdout=subprocess.DEVNULL)
-    seq, each = _sequential(jobs, tmp / "sequential", True)
-    seq_default, each_default = _sequential(jobs, tmp / "sequential-default", False)
+    # the modes in turn, --repeat times, keeping each mode's fastest repeat: this machine's speed drifts
+    # by tens of percent over minutes, and interleaving exposes every mode to the same drift
+    best: dict[str, tuple] = {}
+    for r in range(a.repeat):
+        for name, fn in (("seq", lambda: _sequential(jobs, tmp / f"sequential-{r}", True)),
+                         ("seq_default", lambda: _sequential(jobs, tmp / f"sequential-default-{r}", False)),
+                         ("shared", lambda: _sweep(jobs, tmp / f"shared-{r}", True, tmp / "scratch")),
+                         ("home", lambda: _sweep(jobs, tmp / f"home-{r}", False, tmp / "scratch"))):
+            got = fn()
+            if name not in best or got[0] < best[name][0]:
+                best[name] = got
+    seq, each = best["seq"]
+    seq_default, each_default = best["seq_default"]
     rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 6,
             ("sequential (1 process, `radmesh run`'s default threads)", seq_default, float(np.mean(each_default)))
             + (None,) * 6]
     for shared in (True, False):
-        wall, start, stop, rep = _sweep(jobs, tmp / ("shared" if shared else "home"), shared, tmp / "scratch")
+        wall, start, stop, rep = best["shared" if shared else "home"]
         tasks = [r["timings"]["total"] for r in rep.runs.values()]
         over = (2 * wall - sum(each)) / n
         warm = _warm_up(rep) / n
@@ -142,7 +158,8 @@ def main() -> None:
         sched = over - 2 * (start + stop) / n - warm - (0.0 if shared else copy)
         rows.append((f"radmesh batch, 2 workers × 1 CPU{'' if shared else ', --no-shared-fs'}", wall,
                      float(np.mean(tasks)), start, stop, warm, sched, None if shared else copy, over))
-    print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}²; "
+    print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}², "
+          f"best of {a.repeat} interleaved repeat(s) per mode; "
           f"sequential per run {np.mean(each):.2f} s with 1 thread (first {each[0]:.2f} s), "
           f"{np.mean(each_default):.2f} s with the default threads")
     print()
