@@ -8,8 +8,10 @@ time); gpytoolbox gets the unselected vertices as fixed ``feature`` vertices (wh
 them) and carries no attributes, so the "+interp" ratio adds the closest-point + barycentric post-pass that
 transferring those attributes would cost it (``benchlib.interpolate_attributes``).
 
-Columns: CPU seconds (process time, median of the repeats: robust to the other tenants of a shared box,
-unlike wall time); the ratio of radmesh's CPU time to gpytoolbox's, without and with that post-pass; FQ =
+Columns: CPU seconds (process time, unlike wall time blind to the other tenants of a shared box: the
+fastest of the repeats, the one they slowed least, as timeit takes it); the ratio of radmesh's CPU time
+to gpytoolbox's, without and with that post-pass, and the ratio of the medians (on a box whose speed
+swings by tens of percent the median ratio of one case moves by about 0.02 from run to run); FQ =
 4 sqrt(3) A / (l1^2 + l2^2 + l3^2): its mean over the faces inside the selection (faces with a selected
 vertex, the region both remeshers may change), and its minimum over the faces each remesher created or
 changed (radmesh: a new face or a face with a moved corner; gpytoolbox: any face with a non-feature
@@ -117,11 +119,12 @@ def run_case(V, F, h, sel, attrs, repeats):
     changed = (r.face_origin < 0) | (r.vertex_origin[r.faces] < 0).any(1)
     qg = face_quality(U, G)
     free_g = (G >= len(feat)).any(1)  # gpytoolbox lists the feature vertices first
+    best = {k: float(np.min(v)) for k, v in t.items()}
     med = {k: float(np.median(v)) for k, v in t.items()}
-    interp = float(np.median(ti))
-    return dict(cpu_s=med["radmesh"], gpy_cpu_s=med["gpytoolbox"], gpy_interp_s=interp,
-                ratio=med["radmesh"] / med["gpytoolbox"],
-                ratio_interp=med["radmesh"] / (med["gpytoolbox"] + interp),
+    interp = float(np.min(ti))
+    return dict(cpu_s=best["radmesh"], gpy_cpu_s=best["gpytoolbox"], gpy_interp_s=interp,
+                ratio=best["radmesh"] / best["gpytoolbox"], ratio_median=med["radmesh"] / med["gpytoolbox"],
+                ratio_interp=best["radmesh"] / (best["gpytoolbox"] + interp),
                 nF=len(r.faces), gpy_nF=len(G),
                 fq_mean_in=float(q[inside].mean()), gpy_fq_mean_in=float(qg[free_g].mean()),
                 fq_min_changed=float(q[changed].min()), n_below_changed=int((q[changed] < 0.5).sum()),
@@ -131,7 +134,7 @@ def run_case(V, F, h, sel, attrs, repeats):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="spot_18k_stretch only")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-compile", action="store_true", help="skip the numba compile-time measurement")
     ap.add_argument("--out", default=None, help="write the rows as JSON here")
     a = ap.parse_args()
@@ -164,18 +167,19 @@ def main():
               f"(import {ct['cached'][0]:.2f} s)")
     print(f"load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
           f"{a.repeats} interleaved repeats per case after a warm-up\n")
-    print("| mesh | selection | h× | radmesh cpu s | gpytoolbox cpu s | ratio | ratio vs gpy+interp "
+    print("| mesh | selection | h× | radmesh cpu s | gpytoolbox cpu s | ratio | ratio of medians | ratio vs gpy+interp "
           "| F out (gpy) | FQ mean in sel (gpy) | FQ min changed (gpy) | changed <0.5 (gpy) | goal |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         ok = [r["ratio"] <= 0.2, r["fq_mean_in"] >= r["gpy_fq_mean_in"], r["fq_min_changed"] >= 0.5]
         goal = "yes" if all(ok) else "NO: " + ", ".join(
             n for n, o in zip(("time", "FQ mean", "FQ min"), ok) if not o)
         print(f"| {r['mesh']} | {r['selection']} | {r['h_mult']} | {r['cpu_s']:.3f} | {r['gpy_cpu_s']:.3f} | "
-              f"{r['ratio']:.3f}× | {r['ratio_interp']:.3f}× | {r['nF']} ({r['gpy_nF']}) | "
+              f"{r['ratio']:.3f}× | {r['ratio_median']:.3f}× | {r['ratio_interp']:.3f}× | {r['nF']} ({r['gpy_nF']}) | "
               f"{r['fq_mean_in']:.4f} ({r['gpy_fq_mean_in']:.4f}) | {r['fq_min_changed']:.3f} "
               f"({r['gpy_fq_min_changed']:.3f}) | {r['n_below_changed']} ({r['gpy_n_below']}) | {goal} |")
-    print("\nratio = radmesh CPU time (with 8 attribute channels carried) / gpytoolbox CPU time; 'vs gpy+interp' "
+    print("\nratio = radmesh CPU time (with 8 attribute channels carried) / gpytoolbox CPU time, each the fastest "
+          "of its repeats; 'vs gpy+interp' "
           "adds to gpytoolbox the closest-point + barycentric post-pass that carrying those channels would cost "
           "it. 'in sel' = faces with a selected vertex; 'changed' = faces the remesher created or changed "
           "(gpytoolbox: faces with a non-feature vertex).")
