@@ -24,9 +24,8 @@ COLLAPSE_BELOW = 4.0 / 5.0
 #: Input boundary vertices whose boundary turns by more than acos(this) are kept as corners.
 _CORNER_COS = 0.866
 #: Relaxation sweeps per smoothing step, their step size, and the largest face turn a move may cause
-#: (acos of this). Two sweeps instead of three cost 0.002-0.003 of mean face quality on the bench meshes
-#: (0.973-0.985 against gpytoolbox's 0.957-0.966) and take 5-10% off the time.
-_RELAX_SWEEPS = 2
+#: (acos of this).
+_RELAX_SWEEPS = 3
 _RELAX_LAMBDA = 1.0
 _COS_SMOOTH = 0.0
 #: Each iteration: one sweep of BK collapses (later iterations catch the rest); a collapse may turn a face
