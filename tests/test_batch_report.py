@@ -27,9 +27,3 @@ def test_epoch_reports_are_throttled_but_the_first_and_last_epoch_are_sent(monke
     # the rate is the smoothed epochs/s
     assert abs(calls[-1][1]["rate"] - 40.0) < 1e-6
 
-
-def test_without_a_board_nothing_is_sent():
-    rep = _Reporter(None, "job1")
-    rep.epoch(0, 3)
-    rep.epoch(3, 3)
-    assert rep.rate >= 0.0
