@@ -53,7 +53,7 @@ def require_ray() -> Any:
         import ray
     except ImportError:
         raise BatchUnavailable("radmesh batch runs on Ray, which is not installed: "
-                               "pip install 'radmesh[batch]' (or pip install 'ray[default]')") from None
+                               "pip install 'radmesh[batch]' (or pip install ray)") from None
     return ray
 
 
