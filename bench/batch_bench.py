@@ -17,6 +17,9 @@ scheduling (the rest: idle slots, the driver's polling, Ray's own processes). Ra
 whatever the runs' length, so the wall-time ratio depends on it: ``--epochs`` sets it. Goal: batch
 wall ≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead per run.
 
+A third sweep runs on a Ray that ``ray start --head`` started beforehand (untimed), as on a cluster
+that is already up: its start-up and shut-down are the driver's connect and disconnect.
+
 With ``--repeat R`` every mode is measured R times, the modes taking turns, and each mode's fastest
 repeat is reported (the machine's speed drifts over minutes; taking turns exposes every mode to it).
 
@@ -82,21 +85,35 @@ def _sequential(jobs, out: Path, one_thread: bool) -> tuple[float, list[float]]:
     return time.perf_counter() - t0, each
 
 
-def _sweep(jobs, out: Path, shared: bool, scratch: Path):
+def _sweep(jobs, out: Path, shared: bool, scratch: Path, running: bool = False):
+    """One sweep on a local Ray it starts and stops (timed), or with ``running`` on a Ray started
+    beforehand by ``ray start --head`` (untimed, as a cluster that is already up): then start-up and
+    shut-down are the driver's connect and disconnect."""
+    import subprocess
+
     import ray
 
     from radmesh.batch import BatchOptions, run_batch
 
-    t0 = time.perf_counter()
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    start = time.perf_counter() - t0
+    cli = str(Path(sys.executable).with_name("ray"))
+    if running:
+        subprocess.run([cli, "start", "--head", "--num-cpus=2", "--include-dashboard=false",
+                        "--disable-usage-stats"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        rep = run_batch(jobs, BatchOptions(out=out, cpus_per_run=1, shared_fs=shared, scratch=scratch, quiet=True))
+        t0 = time.perf_counter()
+        ray.init(address="auto" if running else "local", **({} if running else {"num_cpus": 2}),
+                 include_dashboard=False, log_to_driver=False, configure_logging=False)
+        start = time.perf_counter() - t0
+        try:
+            rep = run_batch(jobs, BatchOptions(out=out, cpus_per_run=1, shared_fs=shared, scratch=scratch, quiet=True))
+        finally:
+            t = time.perf_counter()
+            ray.shutdown()
+            stop = time.perf_counter() - t
+        wall = time.perf_counter() - t0
     finally:
-        t = time.perf_counter()
-        ray.shutdown()
-        stop = time.perf_counter() - t
-    wall = time.perf_counter() - t0
+        if running:
+            subprocess.run([cli, "stop"], check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     assert rep.counts["done"] == len(jobs), rep.counts
     return wall, start, stop, rep
 
@@ -139,7 +156,8 @@ def main() -> None:
         for name, fn in (("seq", lambda: _sequential(jobs, tmp / f"sequential-{r}", True)),
                          ("seq_default", lambda: _sequential(jobs, tmp / f"sequential-default-{r}", False)),
                          ("shared", lambda: _sweep(jobs, tmp / f"shared-{r}", True, tmp / "scratch")),
-                         ("home", lambda: _sweep(jobs, tmp / f"home-{r}", False, tmp / "scratch"))):
+                         ("home", lambda: _sweep(jobs, tmp / f"home-{r}", False, tmp / "scratch")),
+                         ("running", lambda: _sweep(jobs, tmp / f"running-{r}", True, tmp / "scratch", running=True))):
             got = fn()
             if name not in best or got[0] < best[name][0]:
                 best[name] = got
@@ -148,15 +166,17 @@ def main() -> None:
     rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 6,
             ("sequential (1 process, `radmesh run`'s default threads)", seq_default, float(np.mean(each_default)))
             + (None,) * 6]
-    for shared in (True, False):
-        wall, start, stop, rep = best["shared" if shared else "home"]
+    for mode, label in (("shared", ""), ("home", ", --no-shared-fs"),
+                        ("running", ", on a Ray already running (`ray start --head`; start-up = connect)")):
+        shared = mode != "home"
+        wall, start, stop, rep = best[mode]
         tasks = [r["timings"]["total"] for r in rep.runs.values()]
         over = (2 * wall - sum(each)) / n
         warm = _warm_up(rep) / n
         copy = (rep.overhead.get("copy_back", 0.0) + rep.overhead.get("clean", 0.0)
                 + sum(r["timings"].get("pack", 0.0) + r["timings"].get("restore", 0.0) for r in rep.runs.values())) / n
         sched = over - 2 * (start + stop) / n - warm - (0.0 if shared else copy)
-        rows.append((f"radmesh batch, 2 workers × 1 CPU{'' if shared else ', --no-shared-fs'}", wall,
+        rows.append((f"radmesh batch, 2 workers × 1 CPU{label}", wall,
                      float(np.mean(tasks)), start, stop, warm, sched, None if shared else copy, over))
     print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}², "
           f"best of {a.repeat} interleaved repeat(s) per mode; "
