@@ -322,7 +322,9 @@ def remesh(vertices: ArrayLike, faces: ArrayLike, target_length: float | np.ndar
             faces, keys = changed_face_keys(w)
             reorder(w, faces[radix_order(keys, 3 * MORTON_BITS)])
             holes = 0
-        holes += collapse_short_edges(w, _COLLAPSE, surf)
+        # midpoint survivors stay off the surface until the projection after smoothing (projecting each
+        # at once cost 5-8% of the remesh and changed no fold test: docs/method.md)
+        holes += collapse_short_edges(w, _COLLAPSE)
         if holes > _HOLES * w.cnt[0]:
             compact(w)
             holes = 0

@@ -965,13 +965,13 @@ def collapse_short_edges(w, rule, surf=None):
                 if _d2(P, a, b) >= L * L:
                     continue
                 if _try_collapse(h, w, rule, surf):
-                    # the survivor's new one-ring
-                    s = a if alive[a] else b
-                    n = fan(s, opp, vhe, buf)
-                    tch[s] = pas
-                    for k in range(n):
-                        tch[_tgt(F, buf[k])] = pas
-                        tch[_src(F, prv(buf[k]))] = pas
+                    if pas < rule.passes:  # the survivor's new one-ring, for the next pass
+                        s = a if alive[a] else b
+                        n = fan(s, opp, vhe, buf)
+                        tch[s] = pas
+                        for k in range(n):
+                            tch[_tgt(F, buf[k])] = pas
+                            tch[_src(F, prv(buf[k]))] = pas
                     nc += 1
                     break
         total += nc
