@@ -5,7 +5,8 @@ peer is the sequential loop a user would write: the runs one after the other in 
 already imported), each followed by the same evaluation the batch does, measured twice: with one
 thread, the CPU each batch run owns (the like-for-like peer the goal is taken against), and with
 ``radmesh run``'s default threads (one torch thread, the renderer's numba loops on every core).
-Then the sweep on a local Ray with 2 workers of 1 CPU (and 1 thread) each, with a shared folder
+For scale, also the loop a user types without ``radmesh batch``: one ``radmesh run`` process per
+job, each paying its own start-up (Python, torch, the kernels), with no evaluation. Then the sweep on a local Ray with 2 workers of 1 CPU (and 1 thread) each, with a shared folder
 and with ``--no-shared-fs``; its wall time includes starting and stopping Ray.
 
 Overhead per run = (2 × sweep wall − Σ the 1-thread sequential runs' times) / runs: the core-seconds the
@@ -85,6 +86,29 @@ def _sequential(jobs, out: Path, one_thread: bool) -> tuple[float, list[float]]:
     return time.perf_counter() - t0, each
 
 
+def _cli_loop(jobs, out: Path) -> tuple[float, list[float]]:
+    """The jobs as the shell loop a user without ``radmesh batch`` would type: one ``radmesh run``
+    process after the other (its default threads, no evaluation), each paying its own start-up."""
+    import subprocess
+
+    t0 = time.perf_counter()
+    each = []
+    for j in jobs:
+        a = j.run_args()
+        cmd = [sys.executable, "-m", "radmesh.cli", "run", a.mesh, "--guidance", a.guidance, "--epochs", str(a.epochs),
+               "--seed", str(a.seed), "--quiet", "--out", str(out / j.id)]
+        for flag, v in (("--select", a.select), ("--target", a.target), ("--preset", a.preset),
+                        ("--config", a.config), ("--device", a.device), ("--ablation", a.ablation)):
+            if v is not None:
+                cmd += [flag, str(v)]
+        for o in a.overrides:
+            cmd += ["--set", o]
+        t = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        each.append(time.perf_counter() - t)
+    return time.perf_counter() - t0, each
+
+
 def _sweep(jobs, out: Path, shared: bool, scratch: Path, running: bool = False):
     """One sweep on a local Ray it starts and stops (timed), or with ``running`` on a Ray started
     beforehand by ``ray start --head`` (untimed, as a cluster that is already up): then start-up and
@@ -155,6 +179,7 @@ def main() -> None:
     for r in range(a.repeat):
         for name, fn in (("seq", lambda: _sequential(jobs, tmp / f"sequential-{r}", True)),
                          ("seq_default", lambda: _sequential(jobs, tmp / f"sequential-default-{r}", False)),
+                         ("cli", lambda: _cli_loop(jobs, tmp / f"cli-{r}")),
                          ("shared", lambda: _sweep(jobs, tmp / f"shared-{r}", True, tmp / "scratch")),
                          ("home", lambda: _sweep(jobs, tmp / f"home-{r}", False, tmp / "scratch")),
                          ("running", lambda: _sweep(jobs, tmp / f"running-{r}", True, tmp / "scratch", running=True))):
@@ -163,9 +188,12 @@ def main() -> None:
                 best[name] = got
     seq, each = best["seq"]
     seq_default, each_default = best["seq_default"]
+    cli, each_cli = best["cli"]
     rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 6,
             ("sequential (1 process, `radmesh run`'s default threads)", seq_default, float(np.mean(each_default)))
-            + (None,) * 6]
+            + (None,) * 6,
+            ("sequential `radmesh run` processes (a shell loop; default threads, no eval)", cli,
+             float(np.mean(each_cli))) + (None,) * 6]
     for mode, label in (("shared", ""), ("home", ", --no-shared-fs"),
                         ("running", ", on a Ray already running (`ray start --head`; start-up = connect)")):
         shared = mode != "home"
@@ -183,12 +211,14 @@ def main() -> None:
           f"sequential per run {np.mean(each):.2f} s with 1 thread (first {each[0]:.2f} s), "
           f"{np.mean(each_default):.2f} s with the default threads")
     print()
-    print("| mode | wall (s) | × sequential (1 thread) | × sequential (default threads) | run + eval, mean (s) | Ray start-up (s) | Ray shut-down (s) | "
+    print("| mode | wall (s) | × sequential (1 thread) | × sequential (default threads) | × `radmesh run` loop | "
+          "run + eval, mean (s) | Ray start-up (s) | Ray shut-down (s) | "
           "warm-up / run (s) | scheduling / run (s) | copy-back / run (s) | overhead / run (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, wall, task, start, stop, warm, sched, copy, over in rows:
         f = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
-        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {wall / seq_default:.2f} | {task:.2f} | {f(start)} | {f(stop)} | {f(warm)} | "
+        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {wall / seq_default:.2f} | {wall / cli:.2f} | {task:.2f} | "
+              f"{f(start)} | {f(stop)} | {f(warm)} | "
               f"{f(sched)} | {f(copy)} | {f(over)} |")
     import os
 

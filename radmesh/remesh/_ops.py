@@ -145,6 +145,47 @@ def fan(v, opp, vhe, buf):
 
 
 @njit(nogil=True, cache=True, inline="always")
+def _half_edge_between(a, b, F, opp, vhe, limit):
+    """The first half-edge on edge (a, b) in :func:`fan`'s order of ``a``'s outgoing half-edges: the
+    one from a to b, or the one from b to a. -1 when there is no such edge, -2 when the walk passes
+    ``limit`` half-edges (the buffer :func:`fan` would fill). Stops where it finds the edge, so it walks
+    half of a fan on average where ``fan`` and a search walk all of it."""
+    h0 = vhe[a]
+    h = h0
+    n = 0
+    while True:
+        if n >= limit:
+            return -2
+        n += 1
+        if _tgt(F, h) == b:
+            return h
+        q = prv(h)
+        if _src(F, q) == b:
+            return q
+        o = opp[h]
+        if o == -1:
+            break
+        h = nxt(o)
+        if h == h0:
+            return -1
+    h = h0
+    while True:
+        p = opp[prv(h)]
+        if p == -1:
+            break
+        h = p
+        if n >= limit:
+            return -2
+        n += 1
+        if _tgt(F, h) == b:
+            return h
+        q = prv(h)
+        if _src(F, q) == b:
+            return q
+    return -1
+
+
+@njit(nogil=True, cache=True, inline="always")
 def _cross(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
@@ -982,14 +1023,8 @@ def collapse_short_edges(w, rule, surf=None):
 
 @njit(nogil=True, cache=True, inline="always")
 def _edge_exists(c, d, F, opp, vhe, buf):
-    n = fan(c, opp, vhe, buf)
-    if n < 0:
-        return True
-    for k in range(n):
-        g = buf[k]
-        if _tgt(F, g) == d or _src(F, prv(g)) == d:
-            return True
-    return False
+    """Whether edge (c, d) exists (True as well when c's fan is longer than ``buf``)."""
+    return _half_edge_between(c, d, F, opp, vhe, buf.shape[0]) != -1
 
 
 @njit(nogil=True, cache=True, inline="always")
@@ -1599,16 +1634,7 @@ def refine_long_edges(w, hi, surf=None):
         # splitting other edges keeps edge (a, b): find its half-edge in a's fan
         a = ea[k]
         b = eb[k]
-        nn = fan(a, opp, vhe, buf)
-        h = -1
-        for j in range(nn):
-            g = buf[j]
-            if _tgt(F, g) == b:
-                h = g
-                break
-            if _src(F, prv(g)) == b:
-                h = prv(g)
-                break
+        h = _half_edge_between(a, b, F, opp, vhe, buf.shape[0])
         tch[a] = 1
         tch[b] = 1
         if h < 0:
