@@ -428,3 +428,39 @@ def test_working_arrays_beyond_the_index_range_are_refused():
     core._check_room(limit)
     with pytest.raises(ValueError, match="target_length"):
         core._check_room(limit + 1)
+
+
+@pytest.mark.parametrize("open_grid", [False, True])
+def test_half_edge_between_matches_the_fan_search(open_grid):
+    """The early-stopping edge search returns what listing a vertex's whole fan and searching it
+    returns (the same half-edge, as refinement splits it), -1 for a non-edge, -2 past its limit."""
+    from radmesh.remesh._ops import _half_edge_between, _src, _tgt, fan, prv
+
+    V, F = grid(6) if open_grid else icosphere(2)
+    opp, vhe, _val, _vb = build_topology(F, len(V))
+    buf = np.empty(64, np.int64)
+    E = {tuple(sorted(e)) for e in igl.edges(F).tolist()}
+    checked = 0
+    for a in range(len(V)):
+        n = fan(a, opp, vhe, buf)
+        for b in range(len(V)):
+            if a == b:
+                continue
+            want = -1
+            for g in buf[:n]:
+                if _tgt(F, g) == b:
+                    want = g
+                    break
+                if _src(F, prv(g)) == b:
+                    want = prv(g)
+                    break
+            got = _half_edge_between(a, b, F, opp, vhe, 64)
+            assert got == want, (a, b, got, want)
+            assert (got >= 0) == ((min(a, b), max(a, b)) in E)
+            if got >= 0:
+                assert {int(_src(F, got)), int(_tgt(F, got))} == {a, b}
+                checked += 1
+    assert checked == 2 * len(E)
+    a = int(np.argmax(_val))
+    far = int(np.argmax(np.linalg.norm(V - V[a], axis=1)))
+    assert _half_edge_between(a, far, F, opp, vhe, 2) == -2  # a walk past its limit says so
