@@ -11,10 +11,14 @@ and with ``--no-shared-fs``; its wall time includes starting and stopping Ray.
 
 Overhead per run = (2 × sweep wall − Σ the 1-thread sequential runs' times) / runs: the core-seconds the
 sweep spends on top of the same work done sequentially, Ray's start-up and shut-down included,
-with its parts reported on their own: start-up and shut-down (both cores idle), warm-up (a worker
-process's first run imports torch and loads the kernels: its extra time over its later runs), the
-copy-back (without a shared filesystem: syncing snapshots, packing, unpacking, cleaning up) and
-scheduling (the rest: idle slots, the driver's polling, Ray's own processes). Ray's start-up and shut-down and the warm-ups are the same
+with its parts reported on their own, all in core-seconds per run: start-up and shut-down (both
+cores idle); worker start (from the driver's call to each worker process's first run: the process
+starts and imports torch and RADmesh); warm-up (a worker process's first run loads the mesh reader
+and the kernels: its extra time over its later runs); tail (each slot idle from its last run's end
+to the sweep's end); runs slower (the later runs' time in the sweep over the same runs alone:
+the machine's drift, and the two runs sharing the memory system); the copy-back (without a shared
+filesystem: syncing snapshots, packing, unpacking, cleaning up) and scheduling (the rest: the gaps
+between one run's end and the next one's start on a worker). Ray's start-up and shut-down and the warm-ups are the same
 whatever the runs' length, so the wall-time ratio depends on it: ``--epochs`` sets it. Goal: batch
 wall ≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead per run.
 
@@ -129,7 +133,9 @@ def _sweep(jobs, out: Path, shared: bool, scratch: Path, running: bool = False):
                  include_dashboard=False, log_to_driver=False, configure_logging=False)
         start = time.perf_counter() - t0
         try:
+            t_call = time.time()
             rep = run_batch(jobs, BatchOptions(out=out, cpus_per_run=1, shared_fs=shared, scratch=scratch, quiet=True))
+            rep.overhead["bench_call"], rep.overhead["bench_return"] = t_call, time.time()
         finally:
             t = time.perf_counter()
             ray.shutdown()
@@ -142,12 +148,30 @@ def _sweep(jobs, out: Path, shared: bool, scratch: Path, running: bool = False):
     return wall, start, stop, rep
 
 
+def _by_worker(rep) -> dict[int, list[dict]]:
+    """The sweep's run records by worker process, each list in start order."""
+    by_pid: dict[int, list[dict]] = {}
+    for r in sorted(rep.runs.values(), key=lambda r: r["started"]):
+        by_pid.setdefault(r["pid"], []).append(r)
+    return by_pid
+
+
 def _warm_up(rep) -> float:
     """Σ over worker processes of (its first run's time − the mean of its later runs)."""
-    by_pid: dict[int, list[float]] = {}
-    for r in sorted(rep.runs.values(), key=lambda r: r["started"]):
-        by_pid.setdefault(r["pid"], []).append(r["timings"]["total"])
-    return sum(t[0] - float(np.mean(t[1:])) for t in by_pid.values() if len(t) > 1)
+    return sum(t[0]["timings"]["total"] - float(np.mean([r["timings"]["total"] for r in t[1:]]))
+               for t in _by_worker(rep).values() if len(t) > 1)
+
+
+def _worker_start(rep) -> float:
+    """Σ over worker processes of the seconds from the driver's call until its first run began (the
+    worker process starting and importing torch and RADmesh, while its CPU is idle for the sweep)."""
+    return sum(t[0]["started"] - rep.overhead["bench_call"] for t in _by_worker(rep).values())
+
+
+def _tail(rep) -> float:
+    """Σ over worker processes of the seconds from its last run's end until the driver returned (the
+    slots left idle while the last runs finish, and the results written)."""
+    return sum(rep.overhead["bench_return"] - t[-1]["ended"] for t in _by_worker(rep).values())
 
 
 def main() -> None:
@@ -189,11 +213,11 @@ def main() -> None:
     seq, each = best["seq"]
     seq_default, each_default = best["seq_default"]
     cli, each_cli = best["cli"]
-    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 6,
+    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 9,
             ("sequential (1 process, `radmesh run`'s default threads)", seq_default, float(np.mean(each_default)))
-            + (None,) * 6,
+            + (None,) * 9,
             ("sequential `radmesh run` processes (a shell loop; default threads, no eval)", cli,
-             float(np.mean(each_cli))) + (None,) * 6]
+             float(np.mean(each_cli))) + (None,) * 9]
     for mode, label in (("shared", ""), ("home", ", --no-shared-fs"),
                         ("running", ", on a Ray already running (`ray start --head`; start-up = connect)")):
         shared = mode != "home"
@@ -203,23 +227,27 @@ def main() -> None:
         warm = _warm_up(rep) / n
         copy = (rep.overhead.get("copy_back", 0.0) + rep.overhead.get("clean", 0.0)
                 + sum(r["timings"].get("pack", 0.0) + r["timings"].get("restore", 0.0) for r in rep.runs.values())) / n
-        sched = over - 2 * (start + stop) / n - warm - (0.0 if shared else copy)
-        rows.append((f"radmesh batch, 2 workers × 1 CPU{label}", wall,
-                     float(np.mean(tasks)), start, stop, warm, sched, None if shared else copy, over))
+        wstart = _worker_start(rep) / n
+        tail = _tail(rep) / n
+        slower = (sum(tasks) - warm * n - sum(each)) / n
+        rest = over - 2 * (start + stop) / n - wstart - warm - tail - slower - (0.0 if shared else copy)
+        rows.append((f"radmesh batch, 2 workers × 1 CPU{label}", wall, float(np.mean(tasks)), start, stop,
+                     wstart, warm, tail, slower, rest, None if shared else copy, over))
     print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}², "
           f"best of {a.repeat} interleaved repeat(s) per mode; "
           f"sequential per run {np.mean(each):.2f} s with 1 thread (first {each[0]:.2f} s), "
           f"{np.mean(each_default):.2f} s with the default threads")
     print()
     print("| mode | wall (s) | × sequential (1 thread) | × sequential (default threads) | × `radmesh run` loop | "
-          "run + eval, mean (s) | Ray start-up (s) | Ray shut-down (s) | "
-          "warm-up / run (s) | scheduling / run (s) | copy-back / run (s) | overhead / run (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for name, wall, task, start, stop, warm, sched, copy, over in rows:
+          "run + eval, mean (s) | Ray start-up (s) | Ray shut-down (s) | worker start / run (s) | "
+          "warm-up / run (s) | tail / run (s) | runs slower / run (s) | scheduling / run (s) | copy-back / run (s) | "
+          "overhead / run (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, wall, task, start, stop, wstart, warm, tail, slower, rest, copy, over in rows:
         f = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
         print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {wall / seq_default:.2f} | {wall / cli:.2f} | {task:.2f} | "
-              f"{f(start)} | {f(stop)} | {f(warm)} | "
-              f"{f(sched)} | {f(copy)} | {f(over)} |")
+              f"{f(start)} | {f(stop)} | {f(wstart)} | {f(warm)} | {f(tail)} | {f(slower)} | {f(rest)} | "
+              f"{f(copy)} | {f(over)} |")
     import os
 
     print(f"\nload average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
