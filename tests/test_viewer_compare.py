@@ -112,10 +112,11 @@ def test_compare_siblings_from_the_panel(gl, viewer, tree):
         boxes.append((g.vertices.min(0) + r.offset, g.vertices.max(0) + r.offset))
     assert boxes[0][1][0] < boxes[1][0][0], "the two edits overlap"
     assert rows[0].status == "done" and rows[0].epoch == 6
-    # the two bumps differ (edit-2 grows toward a taller target), so the comparison shows two shapes;
-    # after 6 epochs at 40² the difference is a few thousandths (0.003 to 0.014 across remesher
-    # versions), and showing one node twice would give exactly 0
-    assert boxes[1][1][1] - boxes[1][0][1] > boxes[0][1][1] - boxes[0][0][1] + 0.002
+    # the two rows are two different shapes (edit-2 grows toward a taller target): showing one node
+    # twice would give identical geometry. After 6 epochs at 40² the bumps' heights differ by only
+    # 0.0004 to 0.014 (across remesher versions), so the check is on the geometry itself
+    g1, g2 = (v.session.geometry(r.node_id, -1) for r in rows)
+    assert len(g1.vertices) != len(g2.vertices) or np.abs(g1.vertices - g2.vertices).max() > 1e-3
     # End comparison: back to edit-1 alone
     _click_button(ps, v, "End comparison")
     _tick(ps)
