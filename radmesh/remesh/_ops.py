@@ -145,6 +145,16 @@ def fan(v, opp, vhe, buf):
 
 
 @njit(nogil=True, cache=True, inline="always")
+def _edge_at(F, h, b):
+    """Of half-edge ``h`` (leaving vertex a) and its predecessor (entering a), the one on edge (a, b):
+    ``h`` when it goes to b, ``prv(h)`` when it comes from b, else -1."""
+    if _tgt(F, h) == b:
+        return h
+    q = prv(h)
+    return q if _src(F, q) == b else -1
+
+
+@njit(nogil=True, cache=True, inline="always")
 def _half_edge_between(a, b, F, opp, vhe, limit):
     """The first half-edge on edge (a, b) in :func:`fan`'s order of ``a``'s outgoing half-edges: the
     one from a to b, or the one from b to a. -1 when there is no such edge, -2 when the walk passes
@@ -153,36 +163,27 @@ def _half_edge_between(a, b, F, opp, vhe, limit):
     h0 = vhe[a]
     h = h0
     n = 0
+    forward = True
     while True:
         if n >= limit:
             return -2
         n += 1
-        if _tgt(F, h) == b:
-            return h
-        q = prv(h)
-        if _src(F, q) == b:
-            return q
-        o = opp[h]
-        if o == -1:
-            break
-        h = nxt(o)
-        if h == h0:
-            return -1
-    h = h0
-    while True:
-        p = opp[prv(h)]
+        e = _edge_at(F, h, b)
+        if e >= 0:
+            return e
+        if forward:  # forwards from vhe[a] until the fan closes or meets a boundary
+            o = opp[h]
+            if o != -1:
+                h = nxt(o)
+                if h == h0:
+                    return -1
+                continue
+            forward = False
+            h = h0
+        p = opp[prv(h)]  # then backwards from vhe[a] (an open fan)
         if p == -1:
-            break
+            return -1
         h = p
-        if n >= limit:
-            return -2
-        n += 1
-        if _tgt(F, h) == b:
-            return h
-        q = prv(h)
-        if _src(F, q) == b:
-            return q
-    return -1
 
 
 @njit(nogil=True, cache=True, inline="always")
