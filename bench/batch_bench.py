@@ -6,8 +6,9 @@ already imported), each followed by the same evaluation the batch does, measured
 thread, the CPU each batch run owns (the like-for-like peer the goal is taken against), and with
 ``radmesh run``'s default threads (one torch thread, the renderer's numba loops on every core).
 For scale, also the loop a user types without ``radmesh batch``: one ``radmesh run`` process per
-job, each paying its own start-up (Python, torch, the kernels), with no evaluation. Then the sweep on a local Ray with 2 workers of 1 CPU (and 1 thread) each, with a shared folder
-and with ``--no-shared-fs``; its wall time includes starting and stopping Ray.
+job, each paying its own start-up (Python, torch, the kernels), with no evaluation. Then the sweep
+on a local Ray with 2 workers of 1 CPU (and 1 thread) each, with a shared folder and with
+``--no-shared-fs``; its wall time includes starting and stopping Ray.
 
 Overhead per run = (2 × sweep wall − Σ the 1-thread sequential runs' times) / runs: the core-seconds the
 sweep spends on top of the same work done sequentially, Ray's start-up and shut-down included,
@@ -18,8 +19,9 @@ and the kernels: its extra time over its later runs); tail (each slot idle from 
 to the sweep's end); runs slower (the later runs' time in the sweep over the same runs alone:
 the machine's drift, and the two runs sharing the memory system); the copy-back (without a shared
 filesystem: syncing snapshots, packing, unpacking, cleaning up) and scheduling (the rest: the gaps
-between one run's end and the next one's start on a worker). Ray's start-up and shut-down and the warm-ups are the same
-whatever the runs' length, so the wall-time ratio depends on it: ``--epochs`` sets it. Goal: batch
+between one run's end and the next one's start on a worker). Ray's start-up and shut-down, the
+worker starts and the warm-ups are the same whatever the runs' length, so the wall-time ratio
+depends on it: ``--epochs`` sets it. Goal: batch
 wall ≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead per run.
 
 A third sweep runs on a Ray that ``ray start --head`` started beforehand (untimed), as on a cluster
@@ -133,9 +135,9 @@ def _sweep(jobs, out: Path, shared: bool, scratch: Path, running: bool = False):
                  include_dashboard=False, log_to_driver=False, configure_logging=False)
         start = time.perf_counter() - t0
         try:
-            t_call = time.time()
+            called = time.time()
             rep = run_batch(jobs, BatchOptions(out=out, cpus_per_run=1, shared_fs=shared, scratch=scratch, quiet=True))
-            rep.overhead["bench_call"], rep.overhead["bench_return"] = t_call, time.time()
+            returned = time.time()
         finally:
             t = time.perf_counter()
             ray.shutdown()
@@ -145,7 +147,7 @@ def _sweep(jobs, out: Path, shared: bool, scratch: Path, running: bool = False):
         if running:
             subprocess.run([cli, "stop"], check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     assert rep.counts["done"] == len(jobs), rep.counts
-    return wall, start, stop, rep
+    return wall, start, stop, rep, (called, returned)
 
 
 def _by_worker(rep) -> dict[int, list[dict]]:
@@ -162,16 +164,17 @@ def _warm_up(rep) -> float:
                for t in _by_worker(rep).values() if len(t) > 1)
 
 
-def _worker_start(rep) -> float:
-    """Σ over worker processes of the seconds from the driver's call until its first run began (the
-    worker process starting and importing torch and RADmesh, while its CPU is idle for the sweep)."""
-    return sum(t[0]["started"] - rep.overhead["bench_call"] for t in _by_worker(rep).values())
+def _worker_start(rep, called: float) -> float:
+    """Σ over worker processes of the seconds from the driver's call (Unix time ``called``) until its
+    first run began (the worker process starting and importing torch and RADmesh, while its CPU is
+    idle for the sweep)."""
+    return sum(t[0]["started"] - called for t in _by_worker(rep).values())
 
 
-def _tail(rep) -> float:
-    """Σ over worker processes of the seconds from its last run's end until the driver returned (the
-    slots left idle while the last runs finish, and the results written)."""
-    return sum(rep.overhead["bench_return"] - t[-1]["ended"] for t in _by_worker(rep).values())
+def _tail(rep, returned: float) -> float:
+    """Σ over worker processes of the seconds from its last run's end until the driver returned (Unix
+    time ``returned``): the slots left idle while the last runs finish, and the results written."""
+    return sum(returned - t[-1]["ended"] for t in _by_worker(rep).values())
 
 
 def main() -> None:
@@ -221,14 +224,14 @@ def main() -> None:
     for mode, label in (("shared", ""), ("home", ", --no-shared-fs"),
                         ("running", ", on a Ray already running (`ray start --head`; start-up = connect)")):
         shared = mode != "home"
-        wall, start, stop, rep = best[mode]
+        wall, start, stop, rep, (called, returned) = best[mode]
         tasks = [r["timings"]["total"] for r in rep.runs.values()]
         over = (2 * wall - sum(each)) / n
         warm = _warm_up(rep) / n
         copy = (rep.overhead.get("copy_back", 0.0) + rep.overhead.get("clean", 0.0)
                 + sum(r["timings"].get("pack", 0.0) + r["timings"].get("restore", 0.0) for r in rep.runs.values())) / n
-        wstart = _worker_start(rep) / n
-        tail = _tail(rep) / n
+        wstart = _worker_start(rep, called) / n
+        tail = _tail(rep, returned) / n
         slower = (sum(tasks) - warm * n - sum(each)) / n
         rest = over - 2 * (start + stop) / n - wstart - warm - tail - slower - (0.0 if shared else copy)
         rows.append((f"radmesh batch, 2 workers × 1 CPU{label}", wall, float(np.mean(tasks)), start, stop,
