@@ -13,7 +13,7 @@ on a local Ray with 2 workers of 1 CPU (and 1 thread) each, with a shared folder
 Overhead per run = (2 × sweep wall − Σ the 1-thread sequential runs' times) / runs: the core-seconds the
 sweep spends on top of the same work done sequentially, Ray's start-up and shut-down included,
 with its parts reported on their own, all in core-seconds per run: start-up and shut-down (both
-cores idle); worker start (from the driver's call to each worker process's first run: the process
+cores idle); worker start (from Ray being up to each worker process's first run: the process
 starts and imports torch and RADmesh); warm-up (a worker process's first run loads the mesh reader
 and the kernels: its extra time over its later runs); tail (each slot idle from its last run's end
 to the sweep's end); runs slower (the later runs' time in the sweep over the same runs alone:
@@ -116,12 +116,11 @@ def _cli_loop(jobs, out: Path) -> tuple[float, list[float]]:
 
 
 def _sweep(jobs, out: Path, shared: bool, scratch: Path, running: bool = False):
-    """One sweep on a local Ray it starts and stops (timed), or with ``running`` on a Ray started
-    beforehand by ``ray start --head`` (untimed, as a cluster that is already up): then start-up and
-    shut-down are the driver's connect and disconnect."""
+    """One sweep as ``radmesh batch`` runs it: ``run_batch`` starts a local Ray and stops it at the end
+    (both timed, as part of the wall), or with ``running`` joins a Ray that ``ray start --head``
+    started beforehand (untimed, as a cluster that is already up): then start-up and shut-down are
+    the driver's connect and disconnect."""
     import subprocess
-
-    import ray
 
     from radmesh.batch import BatchOptions, run_batch
 
@@ -131,23 +130,19 @@ def _sweep(jobs, out: Path, shared: bool, scratch: Path, running: bool = False):
                         "--disable-usage-stats"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         t0 = time.perf_counter()
-        ray.init(address="auto" if running else "local", **({} if running else {"num_cpus": 2}),
-                 include_dashboard=False, log_to_driver=False, configure_logging=False)
-        start = time.perf_counter() - t0
-        try:
-            called = time.time()
-            rep = run_batch(jobs, BatchOptions(out=out, cpus_per_run=1, shared_fs=shared, scratch=scratch, quiet=True))
-            returned = time.time()
-        finally:
-            t = time.perf_counter()
-            ray.shutdown()
-            stop = time.perf_counter() - t
+        called = time.time()
+        rep = run_batch(jobs, BatchOptions(out=out, cpus_per_run=1, shared_fs=shared, scratch=scratch, quiet=True,
+                                           address="auto" if running else None, num_cpus=None if running else 2))
         wall = time.perf_counter() - t0
+        returned = time.time()
     finally:
         if running:
             subprocess.run([cli, "stop"], check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     assert rep.counts["done"] == len(jobs), rep.counts
-    return wall, start, stop, rep, (called, returned)
+    start, stop = rep.overhead["ray_start"], rep.overhead["ray_stop"]
+    # the driver's clock: Ray up (the sweep's work can start), and the sweep's work over (Ray stopped
+    # after it, then the results written)
+    return wall, start, stop, rep, (called + start, returned - stop)
 
 
 def _by_worker(rep) -> dict[int, list[dict]]:
@@ -165,15 +160,16 @@ def _warm_up(rep) -> float:
 
 
 def _worker_start(rep, called: float) -> float:
-    """Σ over worker processes of the seconds from the driver's call (Unix time ``called``) until its
+    """Σ over worker processes of the seconds from Ray being up (Unix time ``called``) until its
     first run began (the worker process starting and importing torch and RADmesh, while its CPU is
     idle for the sweep)."""
     return sum(t[0]["started"] - called for t in _by_worker(rep).values())
 
 
 def _tail(rep, returned: float) -> float:
-    """Σ over worker processes of the seconds from its last run's end until the driver returned (Unix
-    time ``returned``): the slots left idle while the last runs finish, and the results written."""
+    """Σ over worker processes of the seconds from its last run's end until the sweep's end (Unix time
+    ``returned``, the driver's return less Ray's shut-down): the slots left idle while the last runs
+    finish, and the results written."""
     return sum(returned - t[-1]["ended"] for t in _by_worker(rep).values())
 
 

@@ -18,6 +18,7 @@ import pytest
 import trimesh
 
 from radmesh.batch import BatchOptions, JobsError, load_jobs, read_manifest, run_batch, sweep_scratch
+from radmesh.batch.driver import _ray_stop
 from radmesh.cli import main
 from radmesh.evaluate import read_mesh
 from radmesh.run.lock import read_holder
@@ -75,7 +76,7 @@ def ray_local(workers_hf_home):
     try:
         yield ray
     finally:
-        ray.shutdown()
+        _ray_stop(ray)
 
 
 def _plain_run(inputs, out, mesh, select, variant_set, epochs=EPOCHS):

@@ -15,6 +15,7 @@ import pytest
 import trimesh
 
 from radmesh.batch import BatchOptions, load_jobs, run_batch
+from radmesh.batch.driver import _ray_stop
 from tests.edits import FAST
 from tests.machine import require
 from tests.shapes import bump_cap
@@ -37,12 +38,12 @@ def fresh_ray():
     import ray
 
     if ray.is_initialized():
-        ray.shutdown()
+        _ray_stop(ray)
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
         yield ray
     finally:
-        ray.shutdown()
+        _ray_stop(ray)
 
 
 @pytest.mark.slow

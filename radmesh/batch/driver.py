@@ -175,6 +175,36 @@ def _ray_init(ray: Any, opts: BatchOptions) -> bool:
     return True
 
 
+def _ray_stop(ray: Any) -> None:
+    """Shut down the local Ray that :func:`_ray_init` started, every process of it.
+
+    ``ray.shutdown`` stops the node's processes one after the other, each with a second's grace after
+    SIGTERM before SIGKILL. The autoscaler monitor, which a one-node Ray started here has no use for,
+    never exits within that second, so every sweep waited a full second for it. It holds no state,
+    so it is killed first; the raylet (which stops its workers), the GCS and the rest then get
+    ``ray.shutdown``'s graceful stop as before.
+    """
+    import subprocess
+
+    try:
+        from ray._private import ray_constants
+        from ray._private import worker as ray_worker
+
+        node = ray_worker._global_node
+        infos = list(node.all_processes.get(ray_constants.PROCESS_TYPE_MONITOR, [])) if node is not None else []
+    except (ImportError, AttributeError):  # another Ray version: its own shutdown, at its own pace
+        infos = []
+    for info in infos:
+        proc = getattr(info, "process", None)
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+    ray.shutdown()
+
+
 def _probe(specs: list[tuple[str, str, str]]) -> list[str]:
     """On a worker: why each job's guidance or device cannot run there (empty when all can)."""
     import torch
@@ -398,7 +428,9 @@ def run_batch(jobs: list[Job], options: BatchOptions, *,
                 _sweep(ray, todo, opts, gpus, manifest, monitor, overhead, checked.epochs, embeddings)
         finally:
             if own:
-                ray.shutdown()
+                t = time.perf_counter()
+                _ray_stop(ray)
+                overhead["ray_stop"] = time.perf_counter() - t
         from radmesh.batch.results import write_results
 
         files = write_results(out, manifest, vqa=opts.vqa, device=opts.eval_device)
