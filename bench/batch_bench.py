@@ -19,10 +19,12 @@ and the kernels: its extra time over its later runs); tail (each slot idle from 
 to the sweep's end); runs slower (the later runs' time in the sweep over the same runs alone:
 the machine's drift, and the two runs sharing the memory system); the copy-back (without a shared
 filesystem: syncing snapshots, packing, unpacking, cleaning up) and scheduling (the rest: the gaps
-between one run's end and the next one's start on a worker). Ray's start-up and shut-down, the
-worker starts and the warm-ups are the same whatever the runs' length, so the wall-time ratio
-depends on it: ``--epochs`` sets it. Goal: batch
-wall ≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead per run.
+between one run's end and the next one's start on a worker). A column adds up Ray's own part of
+it: start-up, shut-down, scheduling and the copy-back (leaving out what any pool of fresh worker
+processes pays: their start, warm-up, tail and drift). Ray's start-up and shut-down, the worker
+starts and the warm-ups are the same whatever the runs' length, so the wall-time ratio depends on
+it: ``--epochs`` sets it. Goal: batch wall ≤ 0.6 × sequential on 2 cores, and ≤ 2 s of overhead
+per run.
 
 A third sweep runs on a Ray that ``ray start --head`` started beforehand (untimed), as on a cluster
 that is already up: its start-up and shut-down are the driver's connect and disconnect.
@@ -212,11 +214,11 @@ def main() -> None:
     seq, each = best["seq"]
     seq_default, each_default = best["seq_default"]
     cli, each_cli = best["cli"]
-    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 9,
+    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 10,
             ("sequential (1 process, `radmesh run`'s default threads)", seq_default, float(np.mean(each_default)))
-            + (None,) * 9,
+            + (None,) * 10,
             ("sequential `radmesh run` processes (a shell loop; default threads, no eval)", cli,
-             float(np.mean(each_cli))) + (None,) * 9]
+             float(np.mean(each_cli))) + (None,) * 10]
     for mode, label in (("shared", ""), ("home", ", --no-shared-fs"),
                         ("running", ", on a Ray already running (`ray start --head`; start-up = connect)")):
         shared = mode != "home"
@@ -230,8 +232,11 @@ def main() -> None:
         tail = _tail(rep, returned) / n
         slower = (sum(tasks) - warm * n - sum(each)) / n
         rest = over - 2 * (start + stop) / n - wstart - warm - tail - slower - (0.0 if shared else copy)
+        # Ray's own part: starting and stopping it, scheduling and the copy-back (no worker process
+        # start, warm-up, tail or drift, which any pool of fresh processes pays)
+        ray_part = 2 * (start + stop) / n + rest + (0.0 if shared else copy)
         rows.append((f"radmesh batch, 2 workers × 1 CPU{label}", wall, float(np.mean(tasks)), start, stop,
-                     wstart, warm, tail, slower, rest, None if shared else copy, over))
+                     wstart, warm, tail, slower, rest, None if shared else copy, ray_part, over))
     print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}², "
           f"best of {a.repeat} interleaved repeat(s) per mode; "
           f"sequential per run {np.mean(each):.2f} s with 1 thread (first {each[0]:.2f} s), "
@@ -240,13 +245,13 @@ def main() -> None:
     print("| mode | wall (s) | × sequential (1 thread) | × sequential (default threads) | × `radmesh run` loop | "
           "run + eval, mean (s) | Ray start-up (s) | Ray shut-down (s) | worker start / run (s) | "
           "warm-up / run (s) | tail / run (s) | runs slower / run (s) | scheduling / run (s) | copy-back / run (s) | "
-          "overhead / run (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for name, wall, task, start, stop, wstart, warm, tail, slower, rest, copy, over in rows:
+          "start-up + shut-down + scheduling + copy-back / run (s) | overhead / run (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, wall, task, start, stop, wstart, warm, tail, slower, rest, copy, ray_part, over in rows:
         f = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
         print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {wall / seq_default:.2f} | {wall / cli:.2f} | {task:.2f} | "
               f"{f(start)} | {f(stop)} | {f(wstart)} | {f(warm)} | {f(tail)} | {f(slower)} | {f(rest)} | "
-              f"{f(copy)} | {f(over)} |")
+              f"{f(copy)} | {f(ray_part)} | {f(over)} |")
     import os
 
     print(f"\nload average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
