@@ -21,9 +21,10 @@ from radmesh.batch import BatchOptions, JobsError, load_jobs, read_manifest, run
 from radmesh.batch.driver import _ray_stop
 from radmesh.cli import main
 from radmesh.evaluate import read_mesh
-from radmesh.run.lock import read_holder
+from radmesh.run.lock import RunLock, read_holder
 from tests.edits import FAST
 from tests.machine import require
+from tests.procs import descendants, wait_gone
 from tests.shapes import bump_cap
 
 require("ray", "Ray is not installed (pip install 'radmesh[batch]')")
@@ -628,3 +629,56 @@ def test_board_mirrors_a_folder_and_the_mirror_sends_only_changes(tmp_path):
     for bad in ("../escape", "/abs", ".lock"):
         with pytest.raises(ValueError, match="not a run-folder file name"):
             write_folder(other, {bad: b"x"})
+
+
+@pytest.mark.slow
+def test_an_interrupted_sweep_loses_nothing_and_resumes(inputs, ray_local, tmp_path):
+    """Ctrl-C on ``radmesh batch`` (its own local Ray) mid-run: the command stops with status 130 and
+    takes its Ray down; the sweep folder's lock is free, its manifest readable, and running the
+    same command again resumes the run from its snapshot to the result of an uninterrupted run."""
+    import subprocess
+
+    epochs = 60
+    (tmp_path / "jobs.toml").write_text("\n".join([
+        "[[job]]", f'mesh = "{inputs / "sphere.obj"}"', f'selection = "{inputs / "cap.npy"}"',
+        'guidance = "target"', f'target = "{inputs / "target.obj"}"', f"epochs = {epochs}",
+        f"set = {_toml_list(FAST)}"]) + "\n")
+    jobs = load_jobs(tmp_path / "jobs.toml")
+    out = tmp_path / "sweep"
+    d = out / jobs[0].id
+    env = {**os.environ, "RAY_DEDUP_LOGS": "0"}
+    proc = subprocess.Popen([sys.executable, "-m", "radmesh.cli", "batch", str(tmp_path / "jobs.toml"), "--out",
+                             str(out), "--quiet", "--num-cpus", "1"], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not any((d / "snapshots").glob("rmsh1-epoch*.npz")):  # a remesh snapshot: the run is under way
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "timeout"
+            time.sleep(0.01)
+        holder = read_holder(d)
+        assert holder and holder["pid"] != proc.pid  # a Ray worker holds the run folder
+        spawned = descendants(proc.pid)
+        proc.send_signal(signal.SIGINT)
+        err = proc.communicate(timeout=120)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "run the same command again to resume" in err
+    # the driver's Ray went down with it, its worker too (none of its processes is left)
+    assert holder["pid"] in spawned and not wait_gone(spawned)
+    # nothing was lost: the run stopped mid-way, with its snapshots, and both folders are free
+    for folder in (out, d):
+        with RunLock(folder, command="test"):
+            pass
+    rec = read_manifest(out)["runs"][jobs[0].id]
+    assert rec["status"] in ("queued", "running")
+    assert not (d / "final.ply").exists() and any((d / "snapshots").glob("*.npz"))
+    report = run_batch(jobs, BatchOptions(out=out, quiet=True))
+    rec = report.runs[jobs[0].id]
+    assert rec["status"] == "done" and rec["resumed_from"] is not None and rec["resumed_from"] >= 3, rec
+    ref = _plain_run(inputs, tmp_path / "ref", "sphere.obj", "cap.npy", [], epochs=epochs)
+    got = read_mesh(d / "final.ply")
+    np.testing.assert_array_equal(got.vertices, ref.vertices)
+    np.testing.assert_array_equal(got.faces, ref.faces)
+    assert len((d / "log.csv").read_text().strip().splitlines()) == epochs + 1
+
