@@ -176,7 +176,8 @@ def _ray_init(ray: Any, opts: BatchOptions) -> bool:
 
 
 def _ray_stop(ray: Any) -> None:
-    """Shut down the local Ray that :func:`_ray_init` started, every process of it.
+    """Leave the Ray that :func:`_ray_init` started or joined: a joined cluster is only
+    disconnected from; a local Ray started here is stopped, every process of it.
 
     ``ray.shutdown`` stops the node's processes one after the other, each with a second's grace after
     SIGTERM before SIGKILL. The autoscaler monitor, which a one-node Ray started here has no use for,
