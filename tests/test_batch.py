@@ -168,11 +168,7 @@ def test_results_rows_match_radmesh_eval(grid_sweep, capsys):
 @pytest.mark.slow
 def test_killed_worker_is_retried_and_resumes_from_a_snapshot(inputs, ray_local, tmp_path):
     epochs = 18
-    (tmp_path / "jobs.toml").write_text("\n".join([
-        "[[job]]", f'mesh = "{inputs / "sphere.obj"}"', f'selection = "{inputs / "cap.npy"}"',
-        'guidance = "target"', f'target = "{inputs / "target.obj"}"', f"epochs = {epochs}",
-        f"set = {_toml_list(FAST)}"]) + "\n")
-    jobs = load_jobs(tmp_path / "jobs.toml")
+    jobs = _one_job(inputs, tmp_path, epochs)
     out = tmp_path / "sweep"
     killed: list[int] = []
     stop = threading.Event()
@@ -639,11 +635,7 @@ def test_an_interrupted_sweep_loses_nothing_and_resumes(inputs, ray_local, tmp_p
     import subprocess
 
     epochs = 60
-    (tmp_path / "jobs.toml").write_text("\n".join([
-        "[[job]]", f'mesh = "{inputs / "sphere.obj"}"', f'selection = "{inputs / "cap.npy"}"',
-        'guidance = "target"', f'target = "{inputs / "target.obj"}"', f"epochs = {epochs}",
-        f"set = {_toml_list(FAST)}"]) + "\n")
-    jobs = load_jobs(tmp_path / "jobs.toml")
+    jobs = _one_job(inputs, tmp_path, epochs)  # the CLI reads tmp_path / "jobs.toml"
     out = tmp_path / "sweep"
     d = out / jobs[0].id
     env = {**os.environ, "RAY_DEDUP_LOGS": "0"}
