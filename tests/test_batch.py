@@ -230,6 +230,39 @@ def test_broken_mesh_fails_alone(inputs, ray_local, tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_two_writers_never_share_a_folder(inputs, ray_local, tmp_path, capsys):
+    (tmp_path / "jobs.toml").write_text("\n".join([
+        "[defaults]", *SETTINGS, f"set = {_toml_list(FAST)}",
+        "[[job]]", 'mesh = "sphere.obj"', 'selection = "cap.npy"',
+        "[[job]]", 'mesh = "egg.obj"']).replace('"target.obj"', f'"{inputs / "target.obj"}"')
+        .replace('"sphere.obj"', f'"{inputs / "sphere.obj"}"').replace('"egg.obj"', f'"{inputs / "egg.obj"}"')
+        .replace('"cap.npy"', f'"{inputs / "cap.npy"}"') + "\n")
+    jobs = load_jobs(tmp_path / "jobs.toml")
+    out = tmp_path / "sweep"
+    # a second `radmesh batch` into a sweep folder that another one is writing is refused, naming
+    # the holder, before anything starts
+    with RunLock(out, command="radmesh batch jobs.toml --out sweep"):
+        capsys.readouterr()
+        assert main(["batch", str(tmp_path / "jobs.toml"), "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert f"pid {os.getpid()}" in err and "radmesh batch jobs.toml --out sweep" in err, err
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]
+    # a run folder that another writer holds (a `radmesh run --out` into it): that job fails with the
+    # holder named and its folder untouched; the other job runs
+    held = out / jobs[0].id
+    with RunLock(held, command="radmesh run sphere.obj --out somewhere"):
+        report = run_batch(jobs, BatchOptions(out=out, quiet=True))
+        rec = report.runs[jobs[0].id]
+        assert rec["status"] == "failed" and "radmesh run sphere.obj --out somewhere" in rec["error"], rec
+        assert report.runs[jobs[1].id]["status"] == "done"
+        assert sorted(p.name for p in held.iterdir()) == [".lock"]
+    # once it is free, the same sweep runs the job that could not, and only that one
+    report = run_batch(jobs, BatchOptions(out=out, quiet=True))
+    assert report.started == [jobs[0].id] and report.skipped == [jobs[1].id]
+    assert report.runs[jobs[0].id]["status"] == "done" and (held / "final.ply").is_file()
+
+
+@pytest.mark.slow
 def test_no_shared_fs_brings_every_run_folder_back(inputs, ray_local, tmp_path):
     text = GRID.replace('meshes = [{ mesh = "sphere.obj", selection = "cap.npy" }, "egg.obj"]',
                         'meshes = [{ mesh = "sphere.obj", selection = "cap.npy" }]')
