@@ -203,16 +203,23 @@ def test_killed_worker_is_retried_and_resumes_from_a_snapshot(inputs, ray_local,
     assert len(log) == epochs + 1
 
 
+def _jobs_file(inputs, tmp_path, *entries: list[str]):
+    """A jobs file of ``[[job]]`` entries (their lines) with the test settings as defaults, its file
+    names taken from ``inputs``, written to ``tmp_path / "jobs.toml"``; its jobs."""
+    lines = ["[defaults]", *SETTINGS, f"set = {_toml_list(FAST)}"]
+    for entry in entries:
+        lines += ["[[job]]", *entry]
+    text = "\n".join(lines) + "\n"
+    for name in ("target.obj", "sphere.obj", "egg.obj", "broken.obj", "cap.npy"):
+        text = text.replace(f'"{name}"', f'"{inputs / name}"')
+    (tmp_path / "jobs.toml").write_text(text)
+    return load_jobs(tmp_path / "jobs.toml")
+
+
 @pytest.mark.slow
 def test_broken_mesh_fails_alone(inputs, ray_local, tmp_path, capsys):
-    (tmp_path / "jobs.toml").write_text("\n".join([
-        "[defaults]", *SETTINGS, f"set = {_toml_list(FAST)}",
-        "[[job]]", 'mesh = "broken.obj"',
-        "[[job]]", 'mesh = "broken.obj"', 'selection = "cap.npy"',
-        "[[job]]", 'mesh = "egg.obj"']).replace('"target.obj"', f'"{inputs / "target.obj"}"')
-        .replace('"broken.obj"', f'"{inputs / "broken.obj"}"').replace('"egg.obj"', f'"{inputs / "egg.obj"}"')
-        .replace('"cap.npy"', f'"{inputs / "cap.npy"}"') + "\n")
-    jobs = load_jobs(tmp_path / "jobs.toml")
+    jobs = _jobs_file(inputs, tmp_path, ['mesh = "broken.obj"'], ['mesh = "broken.obj"', 'selection = "cap.npy"'],
+                      ['mesh = "egg.obj"'])
     out = tmp_path / "sweep"
     report = run_batch(jobs, BatchOptions(out=out, quiet=True))
     r = [report.runs[j.id] for j in jobs]
@@ -231,13 +238,7 @@ def test_broken_mesh_fails_alone(inputs, ray_local, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_two_writers_never_share_a_folder(inputs, ray_local, tmp_path, capsys):
-    (tmp_path / "jobs.toml").write_text("\n".join([
-        "[defaults]", *SETTINGS, f"set = {_toml_list(FAST)}",
-        "[[job]]", 'mesh = "sphere.obj"', 'selection = "cap.npy"',
-        "[[job]]", 'mesh = "egg.obj"']).replace('"target.obj"', f'"{inputs / "target.obj"}"')
-        .replace('"sphere.obj"', f'"{inputs / "sphere.obj"}"').replace('"egg.obj"', f'"{inputs / "egg.obj"}"')
-        .replace('"cap.npy"', f'"{inputs / "cap.npy"}"') + "\n")
-    jobs = load_jobs(tmp_path / "jobs.toml")
+    jobs = _jobs_file(inputs, tmp_path, ['mesh = "sphere.obj"', 'selection = "cap.npy"'], ['mesh = "egg.obj"'])
     out = tmp_path / "sweep"
     # a second `radmesh batch` into a sweep folder that another one is writing is refused, naming
     # the holder, before anything starts
