@@ -668,13 +668,12 @@ def test_an_interrupted_sweep_loses_nothing_and_resumes(inputs, ray_local, tmp_p
     same command again resumes the run from its snapshot to the result of an uninterrupted run."""
     import subprocess
 
-    epochs = 60
+    epochs = 90  # the interrupt comes at the first remesh (epoch 3): the run is far from its end
     jobs = _one_job(inputs, tmp_path, epochs)  # the CLI reads tmp_path / "jobs.toml"
     out = tmp_path / "sweep"
     d = out / jobs[0].id
-    env = {**os.environ, "RAY_DEDUP_LOGS": "0"}
     proc = subprocess.Popen([sys.executable, "-m", "radmesh.cli", "batch", str(tmp_path / "jobs.toml"), "--out",
-                             str(out), "--quiet", "--num-cpus", "1"], env=env, stderr=subprocess.PIPE, text=True)
+                             str(out), "--quiet", "--num-cpus", "1"], stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 240
         while not any((d / "snapshots").glob("rmsh1-epoch*.npz")):  # a remesh snapshot: the run is under way
