@@ -208,10 +208,11 @@ def test_idle_viewer_draws_on_input_and_its_low_tick_only(tmp_path):
     res, _ = _run_child("idle", tmp_path)
     # 3 s without input at idle_fps=1: about 3 frames (it was 30 a second), each one at the tick
     assert res["idle_frames"] <= 5, res
-    # every wait ends at the idle tick, but at most one paced wait: a frame with a redraw still
-    # pending waits the frame period (seen once in a full run on a loaded machine)
+    # the 3 s are spent waiting for the 1 Hz idle tick (two whole ticks, then the loop's end). A
+    # frame with a redraw still pending waits the frame period instead, which is a few ms: on a loaded
+    # machine the first one or two frames after start-up do (seen in full runs)
     assert set(res["idle_wakes"]) <= {"tick", "until", "period"}, res
-    assert res["idle_wakes"].get("period", 0) <= 1, res
+    assert res["idle_wakes"].get("tick", 0) >= 2, res
     # with a tick that never comes, a single X mouse move wakes the viewer and ends the loop
     assert res["woken_wakes"].get("input", 0) >= 1, res
 
