@@ -846,7 +846,7 @@ def _collapse_ok(r, s, p, smove, c, d, bedge, f0, f1, Le2, cos_min, w):
 
 
 @njit(nogil=True, cache=True, inline="always")
-def _try_collapse(h, w, rule, surf):
+def _try_collapse(h, w, rule):
     P, F, opp, vhe, val, vb, lock, Lv = w.P, w.F, w.opp, w.vhe, w.val, w.vb, w.lock, w.Lv
     moved, forig, alive, buf = w.moved, w.forig, w.alive, w.buf
     maxval = (buf.shape[0] - 16) // 2
@@ -953,8 +953,6 @@ def _try_collapse(h, w, rule, surf):
         P[s, 1] = py
         P[s, 2] = pz
         moved[s] = True
-        if surf is not None:
-            project_vertex(w, surf, s)
     vb[s] = vb[s] or vb[r]
     alive[r] = False
     vhe[r] = -1
@@ -969,7 +967,7 @@ def _try_collapse(h, w, rule, surf):
 
 
 @njit(nogil=True, cache=True)
-def collapse_short_edges(w, rule, surf=None):
+def collapse_short_edges(w, rule):
     """Collapse eligible edges of the :class:`Work` mesh ``w`` shorter than ``rule.below * L_edge``;
     return the number of collapses.
 
@@ -977,8 +975,8 @@ def collapse_short_edges(w, rule, surf=None):
     face normal by more than ``acos(rule.cos_min)``, break the link condition (non-manifold result) or
     leave a vertex of valence < 3. Locked and boundary vertices keep their position (a boundary edge
     collapses to its midpoint). With ``rule.midpoint`` False the survivor always keeps its position (no
-    re-projection needed); with ``surf`` (the input :class:`radmesh.remesh._project.Surface`) a survivor
-    placed at a midpoint is projected onto the input surface at once. ``rule`` is a :class:`CollapseRule`.
+    re-projection needed); a survivor placed at a midpoint is marked moved and stays there until the
+    projection after smoothing (``docs/method.md``). ``rule`` is a :class:`CollapseRule`.
     """
     P, F, opp, vhe, sel, Lv = w.P, w.F, w.opp, w.vhe, w.sel, w.Lv
     alive, cnt, tch, buf = w.alive, w.cnt, w.tch, w.buf
@@ -1006,7 +1004,7 @@ def collapse_short_edges(w, rule, surf=None):
                 L = 0.5 * (Lv[a] + Lv[b]) * lo
                 if _d2(P, a, b) >= L * L:
                     continue
-                if _try_collapse(h, w, rule, surf):
+                if _try_collapse(h, w, rule):
                     if pas < rule.passes:  # the survivor's new one-ring, for the next pass
                         s = a if alive[a] else b
                         n = fan(s, opp, vhe, buf)
