@@ -434,6 +434,21 @@ def test_jobs_file_errors_name_the_job(inputs, tmp_path, capsys):
         "[grid] job 2", "same run as [grid] job 1")
     bad("[grid]\nmeshes = []\n", "'meshes' must be a non-empty list")
     bad("[jobs]\n", "unknown top-level key 'jobs'")
+    # one pass names every problem of the file, whatever check finds it, in the order of the jobs
+    mixed = (f"[[job]]\nmesh = {sphere}\nguidance = \"target\"\ntarget = \"nope.obj\"\n"
+             f"[[job]]\nmesh = {sphere}\ncolour = 3\n"
+             f"[[job]]\nmesh = {sphere}\nguidance = \"target\"\ntarget = {target}\nset = [\"deform.lamb=3\"]\n"
+             f"[[job]]\nmesh = \"nowhere.obj\"\nseed = \"x\"\n")
+    bad(mixed, "job 1 (sphere.obj): target file not found", "nope.obj", "job 2: unknown key 'colour'",
+        "job 3 (sphere.obj): ", "deform.lamb", "job 4: 'seed' must be an integer",
+        "job 4 (nowhere.obj): mesh file not found")
+    with pytest.raises(JobsError) as e:
+        load_jobs(tmp_path / "j.toml")
+    at = [str(e.value).index(f"job {i}") for i in (1, 2, 3, 4)]
+    assert at == sorted(at)
+    bad(f"[grid]\nmeshes = [{sphere}, \"nowhere.obj\"]\nguidance = \"target\"\ntarget = {target}\n"
+        "[grid.variants]\na = []\nb = [\"deform.lamb=3\"]\n",
+        "[grid] job 2 (sphere.obj): ", "deform.lamb", "[grid] job 3 (nowhere.obj): mesh file not found")
     # the command line prints one line and starts nothing
     (tmp_path / "j.toml").write_text(f"[[job]]\nmesh = {sphere}\ncolour = 3\n")
     capsys.readouterr()

@@ -202,57 +202,83 @@ def _resolve(d: dict[str, Any], base: Path) -> dict[str, Any]:
     return {k: (str((base / v).resolve()) if k in _PATH_KEYS else v) for k, v in d.items()}
 
 
-def parse_jobs(data: dict[str, Any], base: Path, source: str = "jobs file") -> list[Job]:
-    """Expand a parsed jobs file (a dict, as ``tomllib`` returns it) into jobs, without touching
-    the files; relative paths are taken from ``base``. Raises ``JobsError`` listing every problem."""
-    errors: list[str] = []
+@dataclass
+class _Entry:
+    """One job of the file as parsed: ``pos`` orders messages as the jobs come in the file; ``clean``
+    says every key of the layers it was made from is valid (its invalid keys are dropped from ``d``)."""
+
+    pos: float
+    where: str
+    variant: str | None
+    d: dict[str, Any]
+    clean: bool
+
+
+def _parse(data: dict[str, Any]) -> tuple[list[_Entry], list[tuple[float, str]]]:
+    """The file's jobs and every problem of its keys and types, each ``(pos, message)``: position 0
+    for the file's top level and ``[defaults]``, ``i`` for the i-th ``[[job]]``, and after them
+    the ``[grid]`` (its own keys first, then its jobs in order)."""
+    errors: list[tuple[float, str]] = []
+
+    def typed(d: dict[str, Any], where: str, allowed: tuple[str, ...], pos: float) -> tuple[dict[str, Any], bool]:
+        found: list[str] = []
+        out = _typed(d, where, allowed, found)
+        errors.extend((pos, m) for m in found)
+        return out, not found
+
     for k in data:
         if k not in ("defaults", "job", "grid"):
-            errors.append(f"unknown top-level key {k!r} (expected [defaults], [[job]] and [grid])")
-    defaults = _typed(data.get("defaults") or {}, "[defaults]", JOB_KEYS, errors)
-    raw = []
+            errors.append((0, f"unknown top-level key {k!r} (expected [defaults], [[job]] and [grid])"))
+    defaults, clean_defaults = typed(data.get("defaults") or {}, "[defaults]", JOB_KEYS, 0)
+    out: list[_Entry] = []
     entries = data.get("job") or []
     if not isinstance(entries, list):
-        errors.append("'job' must be an array of tables: write each as [[job]]")
+        errors.append((0, "'job' must be an array of tables: write each as [[job]]"))
         entries = []
     for i, e in enumerate(entries, 1):
         where = f"job {i}"
         if not isinstance(e, dict):
-            errors.append(f"{where}: must be a table")
+            errors.append((i, f"{where}: must be a table"))
             continue
-        d = _merge(defaults, _typed(e, where, JOB_KEYS, errors))
+        own, clean = typed(e, where, JOB_KEYS, i)
+        d = _merge(defaults, own)
         if "mesh" not in d:
-            errors.append(f"{where}: needs a 'mesh'")
+            if "mesh" not in e:
+                errors.append((i, f"{where}: needs a 'mesh'"))
             continue
-        raw.append((where, None, d))
+        out.append(_Entry(i, where, None, d, clean and clean_defaults))
     grid = data.get("grid")
     if grid is not None:
-        raw.extend(_expand_grid(grid, defaults, errors))
+        at = len(entries) + 1
+        found: list[str] = []
+        out.extend(_expand_grid(grid, defaults, clean_defaults, at, found))
+        errors.extend((at, m) for m in found)
+    return out, errors
+
+
+def parse_jobs(data: dict[str, Any], base: Path, source: str = "jobs file") -> list[Job]:
+    """Expand a parsed jobs file (a dict, as ``tomllib`` returns it) into jobs, without touching
+    the files; relative paths are taken from ``base``. Raises ``JobsError`` listing every problem."""
+    entries, errors = _parse(data)
     if errors:
-        raise JobsError(f"{source}: " + "; ".join(errors))
-    if not raw:
+        raise JobsError(f"{source}: " + "; ".join(m for _, m in sorted(errors, key=lambda e: e[0])))
+    if not entries:
         raise JobsError(f"{source} defines no jobs: add [[job]] entries or a [grid]")
-    return [Job(**_resolve(d, base), variant=variant, where=where) for where, variant, d in raw]
+    return [Job(**_resolve(e.d, base), variant=e.variant, where=e.where) for e in entries]
 
 
-def _expand_grid(grid: Any, defaults: dict[str, Any], errors: list[str]) -> list[tuple[str, str | None, dict]]:
+def _expand_grid(grid: Any, defaults: dict[str, Any], clean_defaults: bool, pos: float,
+                 errors: list[str]) -> list[_Entry]:
+    """The grid's jobs, at positions ``pos + 1, pos + 2, ...``; its own problems go to ``errors``."""
     if not isinstance(grid, dict):
         errors.append("[grid] must be a table")
         return []
+    n_before = len(errors)
     shared = _typed({k: v for k, v in grid.items() if k not in GRID_KEYS}, "[grid]", _GRID_SHARED, errors)
     meshes = grid.get("meshes")
     if not isinstance(meshes, list) or not meshes:
         errors.append("[grid]: 'meshes' must be a non-empty list of mesh paths or {mesh, selection, target} tables")
         return []
-    mesh_entries = []
-    for i, m in enumerate(meshes, 1):
-        where = f"[grid] mesh {i}"
-        if isinstance(m, str):
-            m = {"mesh": m}
-        if not isinstance(m, dict) or "mesh" not in m:
-            errors.append(f"{where}: must be a path or a table with a 'mesh'")
-            continue
-        mesh_entries.append(_typed(m, where, MESH_KEYS, errors))
     prompts = grid.get("prompts", [None])
     if not isinstance(prompts, list) or not prompts or not all(p is None or isinstance(p, str) for p in prompts):
         errors.append("[grid]: 'prompts' must be a non-empty list of strings")
@@ -266,26 +292,43 @@ def _expand_grid(grid: Any, defaults: dict[str, Any], errors: list[str]) -> list
     if not isinstance(variants, dict) or not variants:
         errors.append("[grid]: 'variants' must be a table of name = [\"FIELD=VALUE\", ...]")
         variants = {None: []}
-    vsets = {}
-    for name, ov in variants.items():
-        where = f"[grid.variants] {name}"
-        vsets[name] = _typed(ov if isinstance(ov, dict) else {"set": ov}, where, VARIANT_KEYS, errors)
+    clean = clean_defaults and len(errors) == n_before  # nothing wrong that every grid job shares
+
+    def layer(d: dict[str, Any], where: str, allowed: tuple[str, ...]) -> tuple[dict[str, Any], bool]:
+        n = len(errors)
+        return _typed(d, where, allowed, errors), len(errors) == n
+
+    mesh_entries = []
+    for i, m in enumerate(meshes, 1):
+        where = f"[grid] mesh {i}"
+        if isinstance(m, str):
+            m = {"mesh": m}
+        if not isinstance(m, dict) or "mesh" not in m:
+            errors.append(f"{where}: must be a path or a table with a 'mesh'")
+            continue
+        typed_m, clean_m = layer(m, where, MESH_KEYS)
+        if "mesh" in typed_m:
+            mesh_entries.append((typed_m, clean_m))
+    vsets = {name: layer(ov if isinstance(ov, dict) else {"set": ov}, f"[grid.variants] {name}", VARIANT_KEYS)
+             for name, ov in variants.items()}
     out = []
     n = 0
-    for m in mesh_entries:
+    for m, clean_m in mesh_entries:
         for prompt in prompts:
             for seed in seeds:
-                for vname, vset in vsets.items():
+                for vname, (vset, clean_v) in vsets.items():
                     n += 1
                     extra = {k: v for k, v in (("prompt", prompt), ("seed", seed)) if v is not None}
                     d = _merge(defaults, shared, m, extra, vset)
-                    out.append((f"[grid] job {n}", vname, d))
+                    out.append(_Entry(pos + n, f"[grid] job {n}", vname, d, clean and clean_m and clean_v))
     return out
 
 
 def load_jobs(path: str | Path) -> list[Job]:
-    """Read, expand and check a jobs file's own content (keys, types, files present, no two jobs
-    the same run), and give every job its id. The deeper checks are :func:`validate_jobs`.
+    """Read, expand and check a jobs file: its keys and types, its files present, no two jobs the
+    same run; then give every job its id. When anything is wrong, the jobs that are otherwise fine
+    also get the deeper checks of :func:`validate_jobs`, so that one pass names every problem of the
+    file, in the order of its jobs.
 
     Raises
     ------
@@ -298,25 +341,31 @@ def load_jobs(path: str | Path) -> list[Job]:
         data = tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise JobsError(f"{p} is not valid TOML: {e}") from None
-    jobs = parse_jobs(data, p.parent.resolve(), source=str(p))
-    errors = []
-    for j in jobs:
-        for k, f in j.files().items():
-            if not Path(f).is_file():
-                errors.append(f"{j.label}: {k} file not found: {f}")
-    if errors:
-        raise JobsError(f"{p}: " + "; ".join(errors))
-    out, seen = [], {}
-    for j in jobs:
+    entries, errors = _parse(data)
+    if not entries and not errors:
+        raise JobsError(f"{p} defines no jobs: add [[job]] entries or a [grid]")
+    base = p.parent.resolve()
+    ok: list[tuple[float, Job]] = []
+    seen: dict[str, str] = {}
+    for e in entries:
+        j = Job(**_resolve(e.d, base), variant=e.variant, where=e.where)
+        missing = [f"{j.label}: {k} file not found: {f}" for k, f in j.files().items() if not Path(f).is_file()]
+        errors.extend((e.pos, m) for m in missing)
+        if not e.clean or missing:
+            continue
         j = replace(j, id=job_id(j))
         digest = j.id.rsplit("-", 1)[-1]
         if digest in seen:
-            errors.append(f"{j.label} is the same run as {seen[digest]} (same settings and files)")
+            errors.append((e.pos, f"{j.label} is the same run as {seen[digest]} (same settings and files)"))
+            continue
         seen[digest] = j.label
-        out.append(j)
+        ok.append((e.pos, j))
     if errors:
-        raise JobsError(f"{p}: " + "; ".join(errors))
-    return out
+        pos = {j.id: at for at, j in ok}
+        _, deeper = _check([j for _, j in ok])
+        errors.extend((pos[jid], m) for jid, m in deeper)
+        raise JobsError(f"{p}: " + "; ".join(m for _, m in sorted(errors, key=lambda e: e[0])))
+    return [j for _, j in ok]
 
 
 @dataclass
@@ -339,11 +388,19 @@ def validate_jobs(jobs: list[Job]) -> Checked:
     ------
     JobsError : naming each offending job.
     """
+    checked, errors = _check(jobs)
+    if errors:
+        raise JobsError("; ".join(m for _, m in errors))
+    return checked
+
+
+def _check(jobs: list[Job]) -> tuple[Checked, list[tuple[str, str]]]:
+    """:func:`validate_jobs`'s checks: the outcome, and each problem as (job id, message)."""
     from radmesh.cli import _build_config
     from radmesh.mesh import load_mesh
     from radmesh.selection import load_selection
 
-    errors: list[str] = []
+    errors: list[tuple[str, str]] = []
     kinds: dict[str, str] = {}
     epochs: dict[str, int] = {}
     doomed: dict[str, str] = {}
@@ -371,7 +428,5 @@ def validate_jobs(jobs: list[Job]) -> Checked:
             if cfg.guidance.kind == "target" and isinstance(mesh(j.target), MeshError):
                 raise ConfigError(f"target mesh: {mesh(j.target)}")
         except RadmeshError as e:
-            errors.append(f"{j.label}: {e}")
-    if errors:
-        raise JobsError("; ".join(errors))
-    return Checked(kinds, doomed, epochs)
+            errors.append((j.id, f"{j.label}: {e}"))
+    return Checked(kinds, doomed, epochs), errors
