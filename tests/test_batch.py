@@ -8,6 +8,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import signal
 import sys
 import threading
@@ -221,9 +222,17 @@ def test_broken_mesh_fails_alone(inputs, ray_local, tmp_path, capsys):
     jobs = _jobs_file(inputs, tmp_path, ['mesh = "broken.obj"'], ['mesh = "broken.obj"', 'selection = "cap.npy"'],
                       ['mesh = "egg.obj"'])
     out = tmp_path / "sweep"
-    report = run_batch(jobs, BatchOptions(out=out, quiet=True))
+    capsys.readouterr()
+    report = run_batch(jobs, BatchOptions(out=out))
     r = [report.runs[j.id] for j in jobs]
     assert [x["status"] for x in r] == ["failed", "failed", "done"]
+    # every frame of the progress line shows as many runs ended on its bar as in its counts
+    frames = [f for f in re.split(r"[\r\n]", capsys.readouterr().err) if "/2 [" in f]
+    assert frames and frames[-1].startswith("100%")
+    for f in frames:
+        ended = int(re.search(r"(\d)/2 \[", f).group(1))
+        counts = re.search(r"done (\d) · running (\d) · failed (\d) · queued (\d)", f)
+        assert counts and int(counts.group(1)) + int(counts.group(3)) == ended, f
     for x in r[:2]:
         assert "broken.obj" in x["error"] and "no triangles" in x["error"]
     assert report.started == [jobs[0].id, jobs[2].id]  # the second one was known broken before it started

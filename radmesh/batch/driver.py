@@ -484,7 +484,8 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
         overhead["submit"] = overhead.get("submit", 0.0) + time.perf_counter() - t
 
     submit()
-    bar = tqdm(total=len(todo), disable=opts.quiet, unit="run", dynamic_ncols=True, file=sys.stderr)
+    bar = tqdm(total=len(todo), disable=opts.quiet, unit="run", dynamic_ncols=True, file=sys.stderr,
+               postfix=progress_text({"queued": len(todo)}, 0.0, sum(totals.values())))
     done_n = failed_n = 0
     copy_s = 0.0
     pids: dict[str, set] = {}
@@ -550,7 +551,6 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
                 else:
                     failed_n += 1
                     _log(out, j.id, f"failed: {rec.get('error')}")
-                bar.update(1)
             if queue:  # a run has ended, or a node has joined
                 submit()
             running = [j for j in pending.values() if states.get(j.id, {}).get("state") == "running"]
@@ -564,6 +564,7 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
             counts = {"done": done_n, "failed": failed_n, "running": len(running),
                       "queued": len(pending) + len(queue) - len(running)}
             bar.set_postfix_str(progress_text(counts, rate, max(remaining, 0)), refresh=False)
+            bar.n = done_n + failed_n  # the bar and its counts change together, in one frame
             bar.refresh()
             if dirty or ready:
                 write_manifest(out, manifest)
