@@ -685,6 +685,29 @@ def test_board_mirrors_a_folder_and_the_mirror_sends_only_changes(tmp_path):
             write_folder(other, {bad: b"x"})
 
 
+def test_a_run_finds_the_board_created_after_it_and_goes_on_without_one(ray_local):
+    from radmesh.batch.progress import ProgressBoard
+    from radmesh.batch.worker import find_board
+
+    ray = ray_local
+    made: list = []
+    later = threading.Timer(1.0, lambda: made.append(
+        ray.remote(num_cpus=0)(ProgressBoard).options(name="test-board-late").remote()))
+    later.start()
+    t = time.perf_counter()
+    board = find_board("test-board-late", 30.0)  # asked for before the board exists: waits for it
+    waited = time.perf_counter() - t
+    later.join()
+    assert board is not None and 0.9 < waited < 30
+    board.update.remote("j", {"epoch": 2})
+    assert ray.get(board.take.remote(), timeout=60)[0] == {"j": {"epoch": 2}}
+    ray.kill(made[0])
+    # never created: None after the wait, and the run goes on
+    t = time.perf_counter()
+    assert find_board("test-board-none", 0.5) is None
+    assert 0.5 <= time.perf_counter() - t < 10
+
+
 @pytest.mark.slow
 def test_an_interrupted_sweep_loses_nothing_and_resumes(inputs, ray_local, tmp_path):
     """Ctrl-C on ``radmesh batch`` (its own local Ray) mid-run: the command stops with status 130 and

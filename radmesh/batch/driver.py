@@ -29,6 +29,7 @@ import math
 import sys
 import tempfile
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -454,7 +455,11 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
 
     out = Path(opts.out)
     runs = manifest["runs"]
-    board = ray.remote(num_cpus=0)(ProgressBoard).remote()
+    # The runs find the progress board by its name, so that it can be created after the first runs
+    # are submitted: Ray gives its idle worker processes to requests in the order they come, and a
+    # board asked for first takes one of the workers Ray starts with the sweep, leaving a run to
+    # wait for a process started on demand.
+    board_name = f"radmesh-board-{uuid.uuid4().hex}"
     task = ray.remote(execute).options(num_cpus=opts.cpus_per_run, num_gpus=gpus, max_retries=int(opts.max_retries),
                                        retry_exceptions=False)
     threads = max(1, int(opts.cpus_per_run))
@@ -477,13 +482,14 @@ def _sweep(ray: Any, todo: list[Job], opts: BatchOptions, gpus: float, manifest:
                     "scratch": str(Path(opts.scratch) / _sweep_key(out)), "threads": threads,
                     "inputs": None if opts.shared_fs else _inputs(ray, j, refs), "home": home,
                     "embeddings": embeddings.get(j.id), "vqa": opts.vqa, "eval_device": opts.eval_device,
-                    "board": board}
+                    "board": board_name}
             pending[task.remote(spec)] = j
             runs[j.id]["attempts"] = int(runs[j.id].get("attempts", 0)) + 1
             free -= 1
         overhead["submit"] = overhead.get("submit", 0.0) + time.perf_counter() - t
 
     submit()
+    board = ray.remote(num_cpus=0)(ProgressBoard).options(name=board_name).remote()
     bar = tqdm(total=len(todo), disable=opts.quiet, unit="run", dynamic_ncols=True, file=sys.stderr,
                postfix=progress_text({"queued": len(todo)}, 0.0, sum(totals.values())))
     done_n = failed_n = 0

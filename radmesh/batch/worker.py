@@ -13,6 +13,7 @@ import io
 import json
 import os
 import socket
+import sys
 import tarfile
 import time
 import traceback
@@ -309,17 +310,47 @@ def _local_inputs(spec: dict, scratch: Path) -> dict[str, str]:
 REPORT_EVERY = 0.5
 
 
+#: Seconds a run waits for the sweep's progress board to be registered under its name.
+BOARD_WAIT = 60.0
+
+
+def find_board(name: str, wait: float = BOARD_WAIT) -> Any:
+    """The handle of the sweep's progress board, the named actor the driver creates right after
+    submitting its first runs (a handle works before the actor has started: calls wait for it).
+    None, with a warning on stderr, if no actor of that name appears within ``wait`` seconds: the
+    run goes on without reporting its progress."""
+    import ray
+
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            return ray.get_actor(name)
+        except ValueError:
+            if time.monotonic() >= deadline:
+                print(f"radmesh batch: no progress board {name!r} after {wait:.0f} s; this run reports no progress",
+                      file=sys.stderr)
+                return None
+            time.sleep(0.05)
+
+
 class _Reporter:
     """Sends a job's state and epochs/s to the driver's progress board (when there is one), at most
     every :data:`REPORT_EVERY` seconds, and, without a shared filesystem, the run folder's changes
     at each new snapshot."""
 
     def __init__(self, board: Any, job_id: str, every: float = REPORT_EVERY) -> None:
-        self.board, self.id, self.every = board, job_id, every
+        self._board, self.id, self.every = board, job_id, every
         self.t, self.rate = time.perf_counter(), 0.0
         self.sent = -float("inf")
         self.mirror: FolderMirror | None = None
         self.snapshots: frozenset[str] = frozenset()
+
+    @property
+    def board(self) -> Any:
+        """The board's actor handle, looked up by name at first use; None without a board."""
+        if isinstance(self._board, str):
+            self._board = find_board(self._board)
+        return self._board
 
     def state(self, **fields: Any) -> None:
         if self.board is not None:
@@ -398,7 +429,8 @@ def execute(spec: dict) -> dict:
     object ref) without a shared filesystem), ``home`` (without a shared filesystem: the driver's
     copy of an unfinished run folder, a :func:`pack_folder` archive or its object ref, or None),
     ``embeddings`` (prompt embeddings encoded for the sweep, see :func:`_seed_embeddings`),
-    ``vqa``, ``eval_device`` and ``board`` (the progress actor or None).
+    ``vqa``, ``eval_device`` and ``board`` (the name of the progress actor, see :func:`find_board`;
+    or its handle, or None).
 
     Returns a dict: ``id``, ``status`` ("done" or "failed"), ``error``, ``epoch``, ``total``,
     ``resumed_from`` (the epoch a resumed run continued from, else None), ``pid``, ``host``,
