@@ -36,7 +36,7 @@ from typing import Any, Callable
 
 from radmesh.batch.jobs import Job, JobsError, validate_jobs
 from radmesh.batch.progress import ProgressBoard, progress_text
-from radmesh.batch.worker import run_finished
+from radmesh.batch.worker import REPORT_EVERY, run_finished
 from radmesh.errors import ConfigError, RadmeshError
 
 #: The manifest's file name and format tag.
@@ -77,7 +77,8 @@ class BatchOptions:
     vqa : also try the VQA score in the results.
     eval_device : torch device of the CLIP / VQA scorers.
     quiet : no progress line.
-    poll : seconds between progress updates.
+    poll : seconds between progress updates (default: the period at which the runs report,
+        ``radmesh.batch.worker.REPORT_EVERY``; a faster poll only costs the board and the driver CPU).
     """
 
     out: str | Path
@@ -91,7 +92,7 @@ class BatchOptions:
     vqa: bool = False
     eval_device: str = "cpu"
     quiet: bool = False
-    poll: float = 0.25
+    poll: float = REPORT_EVERY
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
