@@ -29,6 +29,12 @@ per run.
 A third sweep runs on a Ray that ``ray start --head`` started beforehand (untimed), as on a cluster
 that is already up: its start-up and shut-down are the driver's connect and disconnect.
 
+And without Ray, the best any pool of 2 fresh processes can do on this machine: two Python processes
+started at once, each running every other job as the 1-thread sequential loop does. Its ratio to
+the sequential loop is the machine's own speed-up on 2 cores (two runs at once share the memory
+system, and each process starts Python and torch and loads the kernels), the bound under the
+goal's 0.6 that no scheduler can beat.
+
 With ``--repeat R`` every mode is measured R times, the modes taking turns, and each mode's fastest
 repeat is reported (the machine's speed drifts over minutes; taking turns exposes every mode to it).
 
@@ -91,6 +97,23 @@ def _sequential(jobs, out: Path, one_thread: bool) -> tuple[float, list[float]]:
         run.run()
         evaluate_metrics(out / j.id)
         each.append(time.perf_counter() - t)
+    return time.perf_counter() - t0, each
+
+
+def _pair(jobs_file: Path, out: Path) -> tuple[float, list[float]]:
+    """The machine's own parallel speed-up, without Ray: two fresh Python processes started at once,
+    each running every other job one after the other with one thread (as ``_sequential``), each
+    paying its own start-up (Python, torch, the kernels)."""
+    import subprocess
+
+    t0 = time.perf_counter()
+    procs = [subprocess.Popen([sys.executable, __file__, "--half", str(k), str(jobs_file), str(out)],
+                              stdout=subprocess.PIPE, text=True) for k in (0, 1)]
+    each = []
+    for p in procs:
+        got, _ = p.communicate()
+        assert p.returncode == 0, p.returncode
+        each += json.loads(got.splitlines()[-1])
     return time.perf_counter() - t0, each
 
 
@@ -183,12 +206,19 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=1, help="measure every mode this many times, interleaved; "
                                                          "report each mode's fastest")
+    ap.add_argument("--half", nargs=3, metavar=("K", "JOBS", "OUT"), help=argparse.SUPPRESS)  # one of _pair's processes
     a = ap.parse_args()
 
     from radmesh.batch import load_jobs
 
+    if a.half:
+        k, jobs_file, out = int(a.half[0]), Path(a.half[1]), Path(a.half[2])
+        print(json.dumps(_sequential(load_jobs(jobs_file)[k::2], out, True)[1]))
+        return
+
     tmp = Path(tempfile.mkdtemp(prefix="batch-bench-"))
-    jobs = load_jobs(_inputs(tmp, a.runs, a.epochs, a.resolution, a.views))
+    jobs_file = _inputs(tmp, a.runs, a.epochs, a.resolution, a.views)
+    jobs = load_jobs(jobs_file)
     n = len(jobs)
     # Compile the numba kernels into their on-disk cache in another process (untimed), as any earlier
     # use of RADmesh on this machine would have: every timed process then loads them from there.
@@ -205,6 +235,7 @@ def main() -> None:
         for name, fn in (("seq", lambda: _sequential(jobs, tmp / f"sequential-{r}", True)),
                          ("seq_default", lambda: _sequential(jobs, tmp / f"sequential-default-{r}", False)),
                          ("cli", lambda: _cli_loop(jobs, tmp / f"cli-{r}")),
+                         ("pair", lambda: _pair(jobs_file, tmp / f"pair-{r}")),
                          ("shared", lambda: _sweep(jobs, tmp / f"shared-{r}", True, tmp / "scratch")),
                          ("home", lambda: _sweep(jobs, tmp / f"home-{r}", False, tmp / "scratch")),
                          ("running", lambda: _sweep(jobs, tmp / f"running-{r}", True, tmp / "scratch", running=True))):
@@ -218,7 +249,9 @@ def main() -> None:
             ("sequential (1 process, `radmesh run`'s default threads)", seq_default, float(np.mean(each_default)))
             + (None,) * 10,
             ("sequential `radmesh run` processes (a shell loop; default threads, no eval)", cli,
-             float(np.mean(each_cli))) + (None,) * 10]
+             float(np.mean(each_cli))) + (None,) * 10,
+            ("2 plain processes at once, each running every other job as the 1-thread sequential does (no Ray: "
+             "the machine's own speed-up on 2 cores)", best["pair"][0], float(np.mean(best["pair"][1]))) + (None,) * 10]
     for mode, label in (("shared", ""), ("home", ", --no-shared-fs"),
                         ("running", ", on a Ray already running (`ray start --head`; start-up = connect)")):
         shared = mode != "home"
