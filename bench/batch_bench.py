@@ -38,7 +38,7 @@ goal's 0.6 that no scheduler can beat.
 With ``--repeat R`` every mode is measured R times, the modes taking turns, and each mode's fastest
 repeat is reported (the machine's speed drifts over minutes; taking turns exposes every mode to it).
 
-    python bench/batch_bench.py [--runs 8] [--epochs 200] [--resolution 128] [--views 8] [--repeat 1]
+    python bench/batch_bench.py [--runs 8] [--epochs 200] [--resolution 128] [--views 8] [--repeat 1] [--modes ...]
 """
 
 from __future__ import annotations
@@ -198,6 +198,10 @@ def _tail(rep, returned: float) -> float:
     return sum(returned - t[-1]["ended"] for t in _by_worker(rep).values())
 
 
+#: The bench's modes: the sequential loops, the no-Ray pair, and the three sweeps.
+MODES = ("seq", "seq_default", "cli", "pair", "shared", "home", "running")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=8)
@@ -206,8 +210,14 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=1, help="measure every mode this many times, interleaved; "
                                                          "report each mode's fastest")
+    ap.add_argument("--modes", default=",".join(MODES),
+                    help=f"the modes to measure, comma-separated (default: all of {','.join(MODES)}; seq, the goal's "
+                         "peer, is always measured)")
     ap.add_argument("--half", nargs=3, metavar=("K", "JOBS", "OUT"), help=argparse.SUPPRESS)  # one of _pair's processes
     a = ap.parse_args()
+    modes = {"seq", *a.modes.split(",")}
+    if not modes <= set(MODES):
+        ap.error(f"unknown modes: {', '.join(sorted(modes - set(MODES)))} (the modes: {', '.join(MODES)})")
 
     from radmesh.batch import load_jobs
 
@@ -239,21 +249,26 @@ def main() -> None:
                          ("shared", lambda: _sweep(jobs, tmp / f"shared-{r}", True, tmp / "scratch")),
                          ("home", lambda: _sweep(jobs, tmp / f"home-{r}", False, tmp / "scratch")),
                          ("running", lambda: _sweep(jobs, tmp / f"running-{r}", True, tmp / "scratch", running=True))):
+            if name not in modes:
+                continue
             got = fn()
             if name not in best or got[0] < best[name][0]:
                 best[name] = got
     seq, each = best["seq"]
-    seq_default, each_default = best["seq_default"]
-    cli, each_cli = best["cli"]
-    rows = [("sequential (1 process, 1 thread)", seq, float(np.mean(each))) + (None,) * 10,
-            ("sequential (1 process, `radmesh run`'s default threads)", seq_default, float(np.mean(each_default)))
-            + (None,) * 10,
-            ("sequential `radmesh run` processes (a shell loop; default threads, no eval)", cli,
-             float(np.mean(each_cli))) + (None,) * 10,
-            ("2 plain processes at once, each running every other job as the 1-thread sequential does (no Ray: "
-             "the machine's own speed-up on 2 cores)", best["pair"][0], float(np.mean(best["pair"][1]))) + (None,) * 10]
+    seq_default = best["seq_default"][0] if "seq_default" in best else None
+    cli = best["cli"][0] if "cli" in best else None
+    rows = []
+    for mode, label in (("seq", "sequential (1 process, 1 thread)"),
+                        ("seq_default", "sequential (1 process, `radmesh run`'s default threads)"),
+                        ("cli", "sequential `radmesh run` processes (a shell loop; default threads, no eval)"),
+                        ("pair", "2 plain processes at once, each running every other job as the 1-thread sequential "
+                                 "does (no Ray: the machine's own speed-up on 2 cores)")):
+        if mode in best:
+            rows.append((label, best[mode][0], float(np.mean(best[mode][1]))) + (None,) * 10)
     for mode, label in (("shared", ""), ("home", ", --no-shared-fs"),
                         ("running", ", on a Ray already running (`ray start --head`; start-up = connect)")):
+        if mode not in best:
+            continue
         shared = mode != "home"
         wall, start, stop, rep, (called, returned) = best[mode]
         tasks = [r["timings"]["total"] for r in rep.runs.values()]
@@ -272,8 +287,8 @@ def main() -> None:
                      wstart, warm, tail, slower, rest, None if shared else copy, ray_part, over))
     print(f"{n} target runs: icosphere 1280 faces, {a.epochs} epochs, {a.views} views at {a.resolution}², "
           f"best of {a.repeat} interleaved repeat(s) per mode; "
-          f"sequential per run {np.mean(each):.2f} s with 1 thread (first {each[0]:.2f} s), "
-          f"{np.mean(each_default):.2f} s with the default threads")
+          f"sequential per run {np.mean(each):.2f} s with 1 thread (first {each[0]:.2f} s)"
+          + (f", {np.mean(best['seq_default'][1]):.2f} s with the default threads" if "seq_default" in best else ""))
     print()
     print("| mode | wall (s) | × sequential (1 thread) | × sequential (default threads) | × `radmesh run` loop | "
           "run + eval, mean (s) | Ray start-up (s) | Ray shut-down (s) | worker start / run (s) | "
@@ -282,7 +297,8 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, wall, task, start, stop, wstart, warm, tail, slower, rest, copy, ray_part, over in rows:
         f = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
-        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {wall / seq_default:.2f} | {wall / cli:.2f} | {task:.2f} | "
+        ratio = lambda peer: "—" if peer is None else f"{wall / peer:.2f}"  # noqa: E731
+        print(f"| {name} | {wall:.1f} | {wall / seq:.2f} | {ratio(seq_default)} | {ratio(cli)} | {task:.2f} | "
               f"{f(start)} | {f(stop)} | {f(wstart)} | {f(warm)} | {f(tail)} | {f(slower)} | {f(rest)} | "
               f"{f(copy)} | {f(ray_part)} | {f(over)} |")
     import os
