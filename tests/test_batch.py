@@ -168,7 +168,7 @@ def test_results_rows_match_radmesh_eval(grid_sweep, capsys):
 
 @pytest.mark.slow
 def test_killed_worker_is_retried_and_resumes_from_a_snapshot(inputs, ray_local, tmp_path):
-    epochs = 18
+    epochs = 100  # the kill comes at the first remesh (epoch 3), about a second before the run could end
     jobs = _one_job(inputs, tmp_path, epochs)
     out = tmp_path / "sweep"
     killed: list[int] = []
@@ -333,7 +333,7 @@ def _kill_after_snapshot(folder, on_kill=None, seen_in=None):
 
 @pytest.mark.slow
 def test_no_shared_fs_resumes_on_another_node_from_the_drivers_copy(inputs, ray_local, tmp_path):
-    epochs = 18
+    epochs = 100  # the kill comes at the first remesh (epoch 3), about a second before the run could end
     jobs = _one_job(inputs, tmp_path, epochs)
     jid = jobs[0].id
     # 1. the run's worker dies and no retry is left: the folder's state as of its last snapshot is home
@@ -366,7 +366,7 @@ def test_no_shared_fs_resumes_on_another_node_from_the_drivers_copy(inputs, ray_
 def test_no_shared_fs_retry_resumes_from_the_synced_copy_when_the_node_lost_it(inputs, ray_local, tmp_path):
     import shutil
 
-    epochs = 18
+    epochs = 100  # the kill comes at the first remesh (epoch 3), about a second before the run could end
     jobs = _one_job(inputs, tmp_path, epochs)
     jid = jobs[0].id
     opts = BatchOptions(out=tmp_path / "home", shared_fs=False, scratch=tmp_path / "node", quiet=True)
@@ -715,7 +715,7 @@ def test_an_interrupted_sweep_loses_nothing_and_resumes(inputs, ray_local, tmp_p
     same command again resumes the run from its snapshot to the result of an uninterrupted run."""
     import subprocess
 
-    epochs = 90  # the interrupt comes at the first remesh (epoch 3): the run is far from its end
+    epochs = 400  # the interrupt comes at the first remesh (epoch 3), seconds before the run could end
     jobs = _one_job(inputs, tmp_path, epochs)  # the CLI reads tmp_path / "jobs.toml"
     out = tmp_path / "sweep"
     d = out / jobs[0].id
