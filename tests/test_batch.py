@@ -719,8 +719,13 @@ def test_an_interrupted_sweep_loses_nothing_and_resumes(inputs, ray_local, tmp_p
     jobs = _one_job(inputs, tmp_path, epochs)  # the CLI reads tmp_path / "jobs.toml"
     out = tmp_path / "sweep"
     d = out / jobs[0].id
-    proc = subprocess.Popen([sys.executable, "-m", "radmesh.cli", "batch", str(tmp_path / "jobs.toml"), "--out",
-                             str(out), "--quiet", "--num-cpus", "1"], stderr=subprocess.PIPE, text=True)
+    # started with SIGINT ignored, as a script's `cmd &` starts it: Ctrl-C must still stop the sweep
+    ignored = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "radmesh.cli", "batch", str(tmp_path / "jobs.toml"), "--out",
+                                 str(out), "--quiet", "--num-cpus", "1"], stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, ignored)
     try:
         deadline = time.monotonic() + 240
         while not any((d / "snapshots").glob("rmsh1-epoch*.npz")):  # a remesh snapshot: the run is under way

@@ -84,8 +84,24 @@ def status_main(out: Path, *, vqa: bool = False, device: str = "cpu") -> int:
 
 def batch_main(argv: list[str]) -> int:
     """Entry point of ``radmesh batch``; returns the exit status (0: every run done, 1: some
-    failed, 2: bad input)."""
+    failed, 2: bad input, 130: interrupted).
+
+    Ctrl-C (SIGINT) stops the sweep, resumably, even when the command was started with SIGINT
+    ignored (as a script's ``cmd &`` starts it), the way ``radmesh run`` handles it."""
+    import signal
+    import threading
+
     a = _parser().parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler) if main_thread else None
+    try:
+        return _batch(a)
+    finally:
+        if main_thread and previous is not None:  # None: a handler set outside Python, left as it was
+            signal.signal(signal.SIGINT, previous)
+
+
+def _batch(a: argparse.Namespace) -> int:
     try:
         if a.status:
             return status_main(Path(a.path), vqa=a.vqa, device=a.eval_device)
