@@ -715,7 +715,7 @@ def test_an_interrupted_sweep_loses_nothing_and_resumes(inputs, ray_local, tmp_p
     same command again resumes the run from its snapshot to the result of an uninterrupted run."""
     import subprocess
 
-    epochs = 400  # the interrupt comes at the first remesh (epoch 3), seconds before the run could end
+    epochs = 100  # the interrupt comes at the first remesh (epoch 3), about a second before the run could end
     jobs = _one_job(inputs, tmp_path, epochs)  # the CLI reads tmp_path / "jobs.toml"
     out = tmp_path / "sweep"
     d = out / jobs[0].id
