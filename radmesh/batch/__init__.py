@@ -22,7 +22,7 @@ from typing import Any
 #: class lives in a light submodule (``radmesh.batch.progress``) starts without loading torch.
 _WHERE = {"BatchOptions": "driver", "BatchReport": "driver", "BatchUnavailable": "driver",
           "read_manifest": "driver", "require_ray": "driver", "run_batch": "driver", "sweep_scratch": "driver",
-          "Job": "jobs", "JobsError": "jobs", "load_jobs": "jobs", "parse_jobs": "jobs", "validate_jobs": "jobs",
+          "Job": "jobs", "JobsError": "jobs", "load_jobs": "jobs", "validate_jobs": "jobs",
           "write_results": "results"}
 
 

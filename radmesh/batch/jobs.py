@@ -256,17 +256,6 @@ def _parse(data: dict[str, Any]) -> tuple[list[_Entry], list[tuple[float, str]]]
     return out, errors
 
 
-def parse_jobs(data: dict[str, Any], base: Path, source: str = "jobs file") -> list[Job]:
-    """Expand a parsed jobs file (a dict, as ``tomllib`` returns it) into jobs, without touching
-    the files; relative paths are taken from ``base``. Raises ``JobsError`` listing every problem."""
-    entries, errors = _parse(data)
-    if errors:
-        raise JobsError(f"{source}: " + "; ".join(m for _, m in sorted(errors, key=lambda e: e[0])))
-    if not entries:
-        raise JobsError(f"{source} defines no jobs: add [[job]] entries or a [grid]")
-    return [Job(**_resolve(e.d, base), variant=e.variant, where=e.where) for e in entries]
-
-
 def _expand_grid(grid: Any, defaults: dict[str, Any], clean_defaults: bool, pos: float,
                  errors: list[str]) -> list[_Entry]:
     """The grid's jobs, at positions ``pos + 1, pos + 2, ...``; its own problems go to ``errors``."""
