@@ -159,35 +159,40 @@ def job_id(job: Job) -> str:
     return f"{stem}-{digest}"
 
 
-def _typed(d: dict[str, Any], where: str, allowed: tuple[str, ...], errors: list[str]) -> dict[str, Any]:
+def _typed(d: dict[str, Any], where: str, allowed: tuple[str, ...], errors: list[tuple[float, str]],
+           pos: float) -> tuple[dict[str, Any], bool]:
+    """``d``'s valid keys, typed, and whether all of them were; each problem goes to ``errors`` as
+    ``(pos, message)``."""
+    n = len(errors)
     out: dict[str, Any] = {}
     for k, v in d.items():
         if k not in allowed:
-            errors.append(f"{where}: unknown key {k!r} (valid keys: {', '.join(allowed)})")
+            errors.append((pos, f"{where}: unknown key {k!r} (valid keys: {', '.join(allowed)})"))
             continue
         if k in _STR_KEYS or k in _PATH_KEYS:
             if not isinstance(v, str) or not v:
-                errors.append(f"{where}: {k!r} must be a non-empty string, got {v!r}")
+                errors.append((pos, f"{where}: {k!r} must be a non-empty string, got {v!r}"))
                 continue
             if k == "ablation":
                 from radmesh.config import ABLATIONS
 
                 if v not in ABLATIONS:
-                    errors.append(f"{where}: unknown ablation {v!r} (the paper's: {', '.join(sorted(ABLATIONS))})")
+                    errors.append((pos, f"{where}: unknown ablation {v!r} "
+                                        f"(the paper's: {', '.join(sorted(ABLATIONS))})"))
                     continue
         elif k in _INT_KEYS:
             if isinstance(v, bool) or not isinstance(v, int):
-                errors.append(f"{where}: {k!r} must be an integer, got {v!r}")
+                errors.append((pos, f"{where}: {k!r} must be an integer, got {v!r}"))
                 continue
         elif k == "set":
             if isinstance(v, str):
                 v = [v]
             if not isinstance(v, list) or not all(isinstance(s, str) and "=" in s for s in v):
-                errors.append(f"{where}: 'set' must be a list of \"FIELD=VALUE\" strings, got {v!r}")
+                errors.append((pos, f"{where}: 'set' must be a list of \"FIELD=VALUE\" strings, got {v!r}"))
                 continue
             v = tuple(v)
         out[k] = v
-    return out
+    return out, len(errors) == n
 
 
 def _merge(*layers: dict[str, Any]) -> dict[str, Any]:
@@ -219,17 +224,10 @@ def _parse(data: dict[str, Any]) -> tuple[list[_Entry], list[tuple[float, str]]]
     for the file's top level and ``[defaults]``, ``i`` for the i-th ``[[job]]``, and after them
     the ``[grid]`` (its own keys first, then its jobs in order)."""
     errors: list[tuple[float, str]] = []
-
-    def typed(d: dict[str, Any], where: str, allowed: tuple[str, ...], pos: float) -> tuple[dict[str, Any], bool]:
-        found: list[str] = []
-        out = _typed(d, where, allowed, found)
-        errors.extend((pos, m) for m in found)
-        return out, not found
-
     for k in data:
         if k not in ("defaults", "job", "grid"):
             errors.append((0, f"unknown top-level key {k!r} (expected [defaults], [[job]] and [grid])"))
-    defaults, clean_defaults = typed(data.get("defaults") or {}, "[defaults]", JOB_KEYS, 0)
+    defaults, clean_defaults = _typed(data.get("defaults") or {}, "[defaults]", JOB_KEYS, errors, 0)
     out: list[_Entry] = []
     entries = data.get("job") or []
     if not isinstance(entries, list):
@@ -240,7 +238,7 @@ def _parse(data: dict[str, Any]) -> tuple[list[_Entry], list[tuple[float, str]]]
         if not isinstance(e, dict):
             errors.append((i, f"{where}: must be a table"))
             continue
-        own, clean = typed(e, where, JOB_KEYS, i)
+        own, clean = _typed(e, where, JOB_KEYS, errors, i)
         d = _merge(defaults, own)
         if "mesh" not in d:
             if "mesh" not in e:
@@ -249,43 +247,38 @@ def _parse(data: dict[str, Any]) -> tuple[list[_Entry], list[tuple[float, str]]]
         out.append(_Entry(i, where, None, d, clean and clean_defaults))
     grid = data.get("grid")
     if grid is not None:
-        at = len(entries) + 1
-        found: list[str] = []
-        out.extend(_expand_grid(grid, defaults, clean_defaults, at, found))
-        errors.extend((at, m) for m in found)
+        out.extend(_expand_grid(grid, defaults, clean_defaults, len(entries) + 1, errors))
     return out, errors
 
 
 def _expand_grid(grid: Any, defaults: dict[str, Any], clean_defaults: bool, pos: float,
-                 errors: list[str]) -> list[_Entry]:
-    """The grid's jobs, at positions ``pos + 1, pos + 2, ...``; its own problems go to ``errors``."""
+                 errors: list[tuple[float, str]]) -> list[_Entry]:
+    """The grid's jobs, at positions ``pos + 1, pos + 2, ...``; its own problems go to ``errors`` at
+    ``pos``."""
     if not isinstance(grid, dict):
-        errors.append("[grid] must be a table")
+        errors.append((pos, "[grid] must be a table"))
         return []
     n_before = len(errors)
-    shared = _typed({k: v for k, v in grid.items() if k not in GRID_KEYS}, "[grid]", _GRID_SHARED, errors)
+    shared, _ = _typed({k: v for k, v in grid.items() if k not in GRID_KEYS}, "[grid]", _GRID_SHARED, errors, pos)
     meshes = grid.get("meshes")
     if not isinstance(meshes, list) or not meshes:
-        errors.append("[grid]: 'meshes' must be a non-empty list of mesh paths or {mesh, selection, target} tables")
+        errors.append((pos, "[grid]: 'meshes' must be a non-empty list of mesh paths or "
+                            "{mesh, selection, target} tables"))
         return []
     prompts = grid.get("prompts", [None])
     if not isinstance(prompts, list) or not prompts or not all(p is None or isinstance(p, str) for p in prompts):
-        errors.append("[grid]: 'prompts' must be a non-empty list of strings")
+        errors.append((pos, "[grid]: 'prompts' must be a non-empty list of strings"))
         prompts = [None]
     seeds = grid.get("seeds", [None])
     if not isinstance(seeds, list) or not seeds or not all(
             s is None or (isinstance(s, int) and not isinstance(s, bool)) for s in seeds):
-        errors.append("[grid]: 'seeds' must be a non-empty list of integers")
+        errors.append((pos, "[grid]: 'seeds' must be a non-empty list of integers"))
         seeds = [None]
     variants = grid.get("variants", {None: []})
     if not isinstance(variants, dict) or not variants:
-        errors.append("[grid]: 'variants' must be a table of name = [\"FIELD=VALUE\", ...]")
+        errors.append((pos, "[grid]: 'variants' must be a table of name = [\"FIELD=VALUE\", ...]"))
         variants = {None: []}
     clean = clean_defaults and len(errors) == n_before  # nothing wrong that every grid job shares
-
-    def layer(d: dict[str, Any], where: str, allowed: tuple[str, ...]) -> tuple[dict[str, Any], bool]:
-        n = len(errors)
-        return _typed(d, where, allowed, errors), len(errors) == n
 
     mesh_entries = []
     for i, m in enumerate(meshes, 1):
@@ -293,12 +286,13 @@ def _expand_grid(grid: Any, defaults: dict[str, Any], clean_defaults: bool, pos:
         if isinstance(m, str):
             m = {"mesh": m}
         if not isinstance(m, dict) or "mesh" not in m:
-            errors.append(f"{where}: must be a path or a table with a 'mesh'")
+            errors.append((pos, f"{where}: must be a path or a table with a 'mesh'"))
             continue
-        typed_m, clean_m = layer(m, where, MESH_KEYS)
+        typed_m, clean_m = _typed(m, where, MESH_KEYS, errors, pos)
         if "mesh" in typed_m:
             mesh_entries.append((typed_m, clean_m))
-    vsets = {name: layer(ov if isinstance(ov, dict) else {"set": ov}, f"[grid.variants] {name}", VARIANT_KEYS)
+    vsets = {name: _typed(ov if isinstance(ov, dict) else {"set": ov}, f"[grid.variants] {name}", VARIANT_KEYS,
+                           errors, pos)
              for name, ov in variants.items()}
     out = []
     n = 0
