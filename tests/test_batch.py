@@ -171,22 +171,8 @@ def test_killed_worker_is_retried_and_resumes_from_a_snapshot(inputs, ray_local,
     epochs = 100  # the kill comes at the first remesh (epoch 3), about a second before the run could end
     jobs = _one_job(inputs, tmp_path, epochs)
     out = tmp_path / "sweep"
-    killed: list[int] = []
-    stop = threading.Event()
-
-    def watch():  # kill the worker by its pid (the run folder's lock names it) once a remesh snapshot exists
-        d = out / jobs[0].id
-        while not stop.is_set():
-            if any((d / "snapshots").glob("rmsh1-epoch*.npz")):
-                holder = read_holder(d)
-                if holder and holder.get("pid") not in (None, os.getpid()):
-                    killed.append(holder["pid"])
-                    os.kill(holder["pid"], signal.SIGKILL)
-                    return
-            time.sleep(0.005)
-
-    t = threading.Thread(target=watch, daemon=True)
-    t.start()
+    # the worker is killed by its pid (the run folder's lock names it) once a remesh snapshot exists
+    t, stop, killed = _kill_after_snapshot(out / jobs[0].id)
     try:
         report = run_batch(jobs, BatchOptions(out=out, quiet=True, max_retries=2))
     finally:
